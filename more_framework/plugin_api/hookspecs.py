@@ -1,0 +1,56 @@
+"""Hook specifications: the documented contract between ``more`` and its plugins.
+
+A plugin is a module (or object) with functions marked ``@more_framework.hookimpl`` named after the hooks below.
+Built-in plugins and third-party packages register the same way, through the ``more_framework`` entry-point
+group in their package metadata::
+
+    [project.entry-points.more_framework]
+    my_backbone = "my_package.more_plugin"
+
+Each ``more_register_*`` hook returns a list of classes implementing the matching interface of
+:mod:`more_framework.plugin_api.interfaces`. A class's ``name`` attribute is the name specs use; it is
+constructed with the spec's ``options`` mapping as keyword arguments.
+"""
+
+from __future__ import annotations
+
+import pluggy
+
+PROJECT = "more_framework"
+
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+
+@hookspec
+def more_register_tasks() -> list[type]:
+    """Task classes (subclasses of :class:`~more_framework.plugin_api.interfaces.Task`).
+
+    A task gives its mode names, a gymnasium environment factory whose ``reset(seed=...)`` draws evaluation or
+    demonstration initial states, a scripted expert per mode and the geometry rule that assigns a mode to a
+    trajectory."""
+
+
+@hookspec
+def more_register_backbones() -> list[type]:
+    """Backbone classes (subclasses of :class:`~more_framework.plugin_api.interfaces.Backbone`).
+
+    A backbone builds, saves (``config.json`` + ``model.safetensors``) and loads policies. Its policies compute
+    their own imitation loss (MoRE's retain loss), run their unchanged inference call and name their editable
+    parameters."""
+
+
+@hookspec
+def more_register_feature_extractors() -> list[type]:
+    """Feature-extractor classes (subclasses of
+    :class:`~more_framework.plugin_api.interfaces.FeatureExtractor`).
+
+    An extractor lists the backbones it supports (checked when a spec is resolved, before any work starts)
+    and computes the classifier input ``r_theta(x)`` differentiably under the current policy."""
+
+
+@hookspec
+def more_register_labelers() -> list[type]:
+    """Labeler classes (subclasses of :class:`~more_framework.plugin_api.interfaces.Labeler`).
+
+    A labeler assigns each episode (demonstration or rollout) a mode or leaves it unlabeled."""

@@ -1,0 +1,125 @@
+"""The interfaces of the plugin kinds. The hook specifications (``hookspecs.py``) return classes that implement
+these; the engine only ever talks to a plugin through them.
+
+Every plugin class has a ``name`` (what specs refer to) and is constructed with the ``options`` mapping from the
+spec (``Task(**options)``, ``Labeler(**options)``, ...), so a plugin's options are its constructor's keyword
+arguments and are validated by it.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..data.episodes import Episode
+
+
+class Task(ABC):
+    """A benchmark task: its modes, a gymnasium environment factory, scripted experts and the mode geometry."""
+
+    name: ClassVar[str]
+    #: the mode names, in the order used for classifier logits
+    modes: ClassVar[tuple[str, ...]]
+    max_episode_steps: ClassVar[int]
+
+    @abstractmethod
+    def make_env(self, split: str = "eval", render: bool = False):
+        """A ``gymnasium.Env`` whose ``reset(seed=s)`` draws the initial state of seed ``s`` from ``split``
+        (``"eval"``: held-out evaluation resets; ``"demo"``: the demonstration distribution).
+
+        Observations are dicts of arrays (the policy's inputs); ``info`` carries ``"is_success"`` and
+        ``"state"`` (the privileged state the geometry rule reads)."""
+
+    @abstractmethod
+    def make_expert(self, mode: str, rng: np.random.Generator) -> Callable[[dict, dict], np.ndarray]:
+        """A scripted expert for ``mode``: called as ``expert(obs, info)`` and returns one action."""
+
+    @abstractmethod
+    def geometry_mode(self, episode: Episode) -> str | None:
+        """The mode of a trajectory from the task's geometry, or ``None`` when it is ambiguous."""
+
+    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
+        """Draw a trajectory on a matplotlib axis (for the report's pictures). Optional."""
+
+    def draw_scene(self, ax) -> None:
+        """Draw the static scene (goal, obstacles) on a matplotlib axis. Optional."""
+
+    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
+        """Log a trajectory to a rerun recording stream. Optional."""
+
+
+class Policy(nn.Module):
+    """What a backbone's policy object offers the engine (a ``torch.nn.Module``).
+
+    Subclasses keep their full description in ``self.config`` (a dataclass with ``to_dict``)."""
+
+    config: Any
+    n_obs_steps: int
+    horizon: int
+    n_action_steps: int
+
+    def bc_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The backbone's own imitation loss per sample, shape ``(B,)`` (MoRE's retain loss)."""
+        raise NotImplementedError
+
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
+        """The unchanged inference call: observation history ``(B, n_obs, ...)`` -> actions ``(B, n, A)``."""
+        raise NotImplementedError
+
+    def editable_parameters(self) -> list[nn.Parameter]:
+        """Parameters MoRE may change (frozen encoders excluded)."""
+        raise NotImplementedError
+
+    def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor) -> None:
+        """Fit input/output normalisation on training data (before training from scratch)."""
+
+
+class Backbone(ABC):
+    """A policy architecture: build, save and load policies of it, and its training recipe."""
+
+    name: ClassVar[str]
+
+    @abstractmethod
+    def build(self, config: dict, *, obs_shapes: dict[str, tuple], action_dim: int) -> Policy:
+        """A freshly initialised policy for a task with these observation shapes and action size."""
+
+    @abstractmethod
+    def save(self, policy: Policy, directory: Path) -> list[str]:
+        """Write ``config.json`` and ``model.safetensors`` (and anything else) into ``directory``; returns the
+        file names written."""
+
+    @abstractmethod
+    def load(self, directory: Path) -> Policy:
+        """Load a policy saved by :meth:`save` (or a foreign checkpoint layout the backbone understands)."""
+
+    def default_training(self) -> dict:
+        """The backbone's training recipe (optimizer, schedule, EMA); ``more train`` starts from it."""
+        return {}
+
+
+class FeatureExtractor(ABC):
+    """The policy-dependent classifier input ``r_theta(x)`` of MoRE."""
+
+    name: ClassVar[str]
+    #: backbone names this extractor works with
+    supported_backbones: ClassVar[tuple[str, ...]]
+
+    @abstractmethod
+    def features(self, policy: Policy, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Features ``(B, F)`` of a batch under ``policy``, differentiable into its editable parameters."""
+
+
+class Labeler(ABC):
+    """Assigns a mode (or ``None``: unlabeled) to each episode. Never uses the MoRE classifier."""
+
+    name: ClassVar[str]
+
+    @abstractmethod
+    def label(self, episodes: Sequence[Episode], task: Task) -> list[str | None]:
+        """One mode name (one of ``task.modes``) or ``None`` per episode."""

@@ -1,0 +1,132 @@
+"""Behaviour-cloning training of any backbone from episodes, resumable from periodic training-state snapshots.
+
+The loop is the backbone-agnostic part of Diffusion Policy's recipe: AdamW, cosine schedule with warm-up, an
+EMA of the weights (diffusers' ``EMAModel``), random windows from the demonstrations. The backbone supplies the
+loss (``policy.bc_loss``) and the default hyper-parameters (``Backbone.default_training``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from diffusers.training_utils import EMAModel
+from safetensors.torch import load_file, save_file
+
+from ..data.windows import Windows
+from ..plugin_api.interfaces import Policy
+from ..progress import console, progress_bar
+
+
+@dataclass
+class TrainRecipe:
+    steps: int = 20000
+    batch_size: int = 128
+    lr: float = 5e-4
+    weight_decay: float = 1e-6
+    betas: tuple[float, float] = (0.95, 0.999)
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    checkpoint_every: int = 1000
+    log_every: int = 500
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainRecipe":
+        d = dict(d)
+        if "betas" in d:
+            d["betas"] = tuple(d["betas"])
+        return cls(**d)
+
+
+def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_state, log: list) -> None:
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    for i, p in enumerate(ema.shadow_params):
+        tensors[f"ema.{i}"] = p.detach().cpu().contiguous()
+    opt_state = opt.state_dict()
+    for pid, st in opt_state["state"].items():
+        for k, v in st.items():
+            tensors[f"opt.{pid}.{k}"] = torch.as_tensor(v).detach().cpu().contiguous()
+    tensors["rng"] = rng_state.clone()
+    meta = {
+        "step": step,
+        "ema_optimization_step": int(ema.optimization_step),
+        "opt_param_groups": opt_state["param_groups"],
+        "opt_state_keys": {str(pid): sorted(st) for pid, st in opt_state["state"].items()},
+        "sched": sched.state_dict(),
+        "log": log,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".train_state.", dir=path.parent))
+    save_file(tensors, str(tmp / "state.safetensors"))
+    (tmp / "state.json").write_text(json.dumps(meta))
+    if path.exists():
+        shutil.rmtree(path)
+    os.replace(tmp, path)
+
+
+def _load_state(path: Path, policy, ema: EMAModel, opt, sched):
+    tensors = load_file(str(path / "state.safetensors"))
+    meta = json.loads((path / "state.json").read_text())
+    policy.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    for i, p in enumerate(ema.shadow_params):
+        p.data.copy_(tensors[f"ema.{i}"])
+    ema.optimization_step = meta["ema_optimization_step"]
+    state = {int(pid): {k: tensors[f"opt.{pid}.{k}"] for k in keys} for pid, keys in meta["opt_state_keys"].items()}
+    opt.load_state_dict({"state": state, "param_groups": meta["opt_param_groups"]})
+    sched.load_state_dict(meta["sched"])
+    return meta["step"], tensors["rng"], meta["log"]
+
+
+def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed: int = 0,
+                 state_dir: str | Path | None = None, description: str = "train") -> dict:
+    """Train ``policy`` in place on ``windows``; at the end its weights are the EMA weights.
+
+    With ``state_dir`` a snapshot is written every ``checkpoint_every`` steps and a later call with the same
+    ``state_dir`` resumes from it. Returns a summary with the loss curve."""
+    torch.manual_seed(seed)
+    policy.train()
+    params = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=recipe.lr, betas=recipe.betas, weight_decay=recipe.weight_decay)
+    sched = get_cosine_schedule_with_warmup(opt, recipe.warmup_steps, recipe.steps)
+    ema = EMAModel(params, decay=recipe.ema_max_decay, use_ema_warmup=True, power=recipe.ema_power)
+    gen = torch.Generator().manual_seed(seed)
+    step, log = 0, []
+    state_dir = Path(state_dir) if state_dir else None
+    if state_dir and (state_dir / "state.json").exists():
+        step, rng, log = _load_state(state_dir, policy, ema, opt, sched)
+        gen.set_state(rng)
+        console.print(f"resuming training from step {step} ({state_dir})")
+    n = len(windows)
+    t0, run_loss, run_n = time.time(), 0.0, 0
+    with progress_bar(total=recipe.steps, description=description) as bar:
+        bar.advance(step)
+        while step < recipe.steps:
+            idx = torch.randint(0, n, (recipe.batch_size,), generator=gen)
+            loss = policy.bc_loss(windows.batch(idx), generator=gen).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            ema.step(params)
+            step += 1
+            run_loss += loss.detach().item()
+            run_n += 1
+            bar.advance(1)
+            if step % recipe.log_every == 0 or step == recipe.steps:
+                log.append({"step": step, "loss": run_loss / run_n, "lr": sched.get_last_lr()[0],
+                            "elapsed_s": time.time() - t0})
+                bar.update(description=f"{description} loss {run_loss / run_n:.4f}")
+                run_loss, run_n = 0.0, 0
+            if state_dir and (step % recipe.checkpoint_every == 0) and step < recipe.steps:
+                _save_state(state_dir, policy, ema, opt, sched, step, gen.get_state(), log)
+    ema.copy_to(params)
+    policy.eval()
+    return {"steps": step, "log": log, "wall_s": time.time() - t0}

@@ -1,0 +1,123 @@
+"""The Diffusion Policy wrapper: normalisation, the DDPM training loss and DDIM sampling around the UNet.
+
+The model (``ConditionalUnet1D``), the noise schedulers (diffusers' ``DDPMScheduler`` for training and
+``DDIMScheduler`` for inference) and this wrapper are kept apart, as in the original code.
+"""
+
+from __future__ import annotations
+
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from .config import DiffusionPolicyConfig
+from .normalizer import RangeNormalizer
+from .unet import ConditionalUnet1D
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, config: DiffusionPolicyConfig):
+        super().__init__()
+        self.config = config
+        self.model = ConditionalUnet1D(
+            input_dim=config.action_dim,
+            global_cond_dim=config.global_cond_dim,
+            diffusion_step_embed_dim=config.diffusion_step_embed_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+        )
+        self.obs_normalizer = RangeNormalizer(config.obs_dim)
+        self.action_normalizer = RangeNormalizer(config.action_dim)
+        sched = dict(
+            num_train_timesteps=config.num_train_timesteps,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            prediction_type=config.prediction_type,
+        )
+        self.noise_scheduler = DDPMScheduler(**sched, variance_type="fixed_small")
+        self.inference_scheduler = DDIMScheduler(**sched, set_alpha_to_one=True, steps_offset=0)
+        self.register_buffer(
+            "alphas_cumprod", self.noise_scheduler.alphas_cumprod.clone().float(), persistent=False
+        )
+
+    # --------------------------------------------------------------------------------------------- shapes
+    @property
+    def n_obs_steps(self) -> int:
+        return self.config.n_obs_steps
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def n_action_steps(self) -> int:
+        return self.config.n_action_steps
+
+    # ------------------------------------------------------------------------------------------ training
+    def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor) -> None:
+        self.obs_normalizer.fit(obs)
+        self.action_normalizer.fit(action)
+
+    def obs_vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Concatenate the configured observation keys: ``(B, n_obs_steps, obs_dim)``."""
+        return torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1)
+
+    def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The policy condition ``c_t``: normalised, flattened observation history (policy-independent)."""
+        x = self.obs_normalizer.normalize(self.obs_vector(obs)[:, : self.n_obs_steps])
+        return x.flatten(1)
+
+    def noisy_prediction(self, batch: dict, timesteps: torch.Tensor | None = None,
+                         noise: torch.Tensor | None = None, generator: torch.Generator | None = None):
+        """Noise a normalised action chunk and run the denoiser.
+
+        Returns ``(cond, x0, noise, timesteps, x_t, eps_hat)`` with everything in normalised action space.
+        """
+        cond = self.condition(batch["obs"])
+        x0 = self.action_normalizer.normalize(batch["action"].float())
+        b = x0.shape[0]
+        if noise is None:
+            noise = torch.randn(x0.shape, generator=generator, device=x0.device)
+        if timesteps is None:
+            timesteps = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator,
+                                      device=x0.device)
+        x_t = self.noise_scheduler.add_noise(x0, noise, timesteps)
+        eps_hat = self.model(x_t, timesteps, cond)
+        return cond, x0, noise, timesteps, x_t, eps_hat
+
+    def bc_loss(self, batch: dict, generator: torch.Generator | None = None, timesteps=None, noise=None):
+        """Per-sample DDPM epsilon-prediction loss (the policy's own behaviour-cloning loss), shape ``(B,)``."""
+        _, _, noise, _, _, eps_hat = self.noisy_prediction(batch, timesteps=timesteps, noise=noise,
+                                                           generator=generator)
+        return ((eps_hat - noise) ** 2).mean(dim=(1, 2))
+
+    def predicted_clean_action(self, x_t: torch.Tensor, eps_hat: torch.Tensor, timesteps: torch.Tensor):
+        """``x0_hat = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t)`` (normalised action space)."""
+        abar = self.alphas_cumprod.to(x_t.device)[timesteps].view(-1, 1, 1)
+        return (x_t - (1 - abar).sqrt() * eps_hat) / abar.sqrt()
+
+    def editable_parameters(self) -> list[nn.Parameter]:
+        """MoRE edits the denoising UNet; the normalisers are statistics, not parameters."""
+        return list(self.model.parameters())
+
+    # ----------------------------------------------------------------------------------------- inference
+    @torch.no_grad()
+    def sample_actions(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None):
+        """DDIM sampling of a full normalised-then-unnormalised action sequence ``(B, horizon, A)``."""
+        cond = self.condition(obs)
+        b = cond.shape[0]
+        x = torch.randn((b, self.horizon, self.config.action_dim), generator=generator, device=cond.device)
+        sched = self.inference_scheduler
+        sched.set_timesteps(self.config.num_inference_steps)
+        for t in sched.timesteps:
+            eps = self.model(x, t.to(cond.device), cond)
+            x = sched.step(eps, t, x, generator=generator).prev_sample
+        return self.action_normalizer.unnormalize(x)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None):
+        """The actions to execute: ``(B, n_action_steps, A)`` starting at the current observation."""
+        actions = self.sample_actions(obs, generator=generator)
+        start = self.n_obs_steps - 1
+        return actions[:, start: start + self.n_action_steps]
