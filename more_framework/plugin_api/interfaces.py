@@ -76,8 +76,8 @@ class Policy(nn.Module):
         """Parameters MoRE may change (frozen encoders excluded)."""
         raise NotImplementedError
 
-    def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor) -> None:
-        """Fit input/output normalisation on training data (before training from scratch)."""
+    def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
+        """Fit input/output normalisation on training windows (before training from scratch)."""
 
 
 class Backbone(ABC):

@@ -15,6 +15,8 @@ from .policy import DiffusionPolicy
 
 
 class DiffusionPolicyBackbone(Backbone):
+    """Diffusion Policy (Chi et al.): 1-D conditional UNet, DDPM training, DDIM sampling."""
+
     name = "diffusion_policy"
 
     def build(self, config: dict, *, obs_shapes: dict[str, tuple], action_dim: int) -> DiffusionPolicy:

@@ -55,8 +55,9 @@ class DiffusionPolicy(nn.Module):
         return self.config.n_action_steps
 
     # ------------------------------------------------------------------------------------------ training
-    def fit_normalizers(self, obs: torch.Tensor, action: torch.Tensor) -> None:
-        self.obs_normalizer.fit(obs)
+    def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
+        """Min-max statistics of the training windows' observations and actions."""
+        self.obs_normalizer.fit(self.obs_vector(obs))
         self.action_normalizer.fit(action)
 
     def obs_vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -1,0 +1,124 @@
+"""The gated MoRE edit (paper Eq. 3-5): a short fine-tune of the policy's editable weights.
+
+Each step draws a batch of desired-mode windows (retain: the backbone's own BC loss) and a batch of
+undesired-mode windows (redirect: the subset loss of the *frozen* classifier on features recomputed under the
+current policy, applied only where the source mode's probability is below tau). The checkpoint with the lowest
+held-out editing loss (same objective, fixed noise) is returned. The classifier never becomes part of the
+policy: the result has exactly the base policy's modules and inference path.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from ..data.windows import Windows
+from ..plugin_api.interfaces import FeatureExtractor, Policy
+from ..progress import progress_bar
+from .losses import ObjectiveTerms, more_objective, source_gate, subset_redirect_loss
+
+
+@dataclass
+class EditSettings:
+    gamma: float = 0.005
+    tau: float = 0.5
+    steps: int = 300
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    batch_size: int = 128
+    val_every: int = 25
+    retain: bool = True
+    redirect: bool = True
+
+
+@dataclass
+class EditResult:
+    policy: Policy
+    best_step: int
+    best_val_loss: float
+    history: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
+                       des: dict | None, undes: dict | None, in_target: torch.Tensor, s: EditSettings,
+                       generator: torch.Generator | None = None) -> ObjectiveTerms:
+    """The MoRE objective on one desired batch and one undesired batch."""
+    retain = red = gate = None
+    if s.retain and des is not None:
+        retain = policy.bc_loss(des, generator=generator)
+    if s.redirect and undes is not None:
+        logits = classifier(extractor.features(policy, undes, generator=generator))
+        gate = source_gate(logits, undes["mode"], s.tau)
+        red = subset_redirect_loss(logits, in_target)
+    if retain is None and red is None:
+        raise ValueError("the edit has no samples: no desired-mode data for retain and no undesired-mode data "
+                         "for redirect")
+    return more_objective(retain, red, gate, s.gamma)
+
+
+def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
+             des_train: Windows, undes_train: Windows, des_val: Windows, undes_val: Windows,
+             in_target: torch.Tensor, settings: EditSettings, seed: int = 0,
+             description: str = "MoRE edit") -> EditResult:
+    s = settings
+    policy = copy.deepcopy(base)
+    policy.train()
+    editable = {id(p) for p in policy.editable_parameters()}
+    for p in policy.parameters():
+        p.requires_grad_(id(p) in editable)
+    classifier.eval()
+    for p in classifier.parameters():
+        p.requires_grad_(False)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=s.lr, weight_decay=s.weight_decay)
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+
+    # held-out batches; re-seeding the generator redraws the same noise and diffusion steps every time, so the
+    # selection criterion is comparable across steps whatever the backbone draws
+    vdes = des_val.batch(torch.arange(len(des_val))) if len(des_val) else None
+    vund = undes_val.batch(torch.arange(len(undes_val))) if len(undes_val) else None
+
+    def held_out() -> ObjectiveTerms:
+        policy.eval()
+        with torch.no_grad():
+            terms = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
+                                       generator=torch.Generator().manual_seed(10_000 + seed))
+        policy.train()
+        return terms
+
+    t0 = time.time()
+    v = held_out()
+    best_loss, best_step = float(v.total), 0
+    best_state = copy.deepcopy(policy.state_dict())
+    history = [{"step": 0, "val_loss": float(v.total), "val_retain": float(v.retain),
+                "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}]
+    with progress_bar(total=s.steps, description=description) as bar:
+        for step in range(1, s.steps + 1):
+            des = des_train.batch(torch.randint(0, len(des_train), (s.batch_size,), generator=gen)) \
+                if len(des_train) else None
+            und = undes_train.batch(torch.randint(0, len(undes_train), (s.batch_size,), generator=gen)) \
+                if len(undes_train) else None
+            terms = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen)
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            opt.step()
+            bar.advance(1)
+            if step % s.val_every == 0 or step == s.steps:
+                v = held_out()
+                history.append({"step": step, "loss": float(terms.total), "retain": float(terms.retain),
+                                "redirect": float(terms.redirect), "gate": terms.gate_fraction,
+                                "val_loss": float(v.total), "val_retain": float(v.retain),
+                                "val_redirect": float(v.redirect), "val_gate": v.gate_fraction})
+                if float(v.total) < best_loss:
+                    best_loss, best_step = float(v.total), step
+                    best_state = copy.deepcopy(policy.state_dict())
+    policy.load_state_dict(best_state)
+    for p in policy.parameters():
+        p.requires_grad_(True)
+    policy.eval()
+    return EditResult(policy, best_step, best_loss, history, time.time() - t0)

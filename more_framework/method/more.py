@@ -1,0 +1,51 @@
+"""MoRE end to end for one training seed: cache features under the base policy, fit the classifier, edit."""
+
+from __future__ import annotations
+
+import torch
+
+from ..data.editing import EditingData
+from ..data.windows import Windows
+from ..plugin_api.interfaces import FeatureExtractor, Policy
+from .classifier import ClassifierResult, train_classifier
+from .edit import EditResult, EditSettings, run_edit
+from .losses import target_mask
+
+
+@torch.no_grad()
+def cache_features(extractor: FeatureExtractor, policy: Policy, windows: Windows, draws: int, seed: int,
+                   batch_size: int = 1024) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features of every window under ``policy``, ``draws`` times with fresh randomness (for Diffusion Policy:
+    a new diffusion step and noise each time); returns ``(features, mode labels)``."""
+    policy.eval()
+    gen = torch.Generator().manual_seed(seed)
+    xs, ys = [], []
+    for _ in range(draws):
+        for i in range(0, len(windows), batch_size):
+            b = windows.batch(torch.arange(i, min(i + batch_size, len(windows))))
+            xs.append(extractor.features(policy, b, generator=gen).float())
+            ys.append(b["mode"])
+    return torch.cat(xs), torch.cat(ys)
+
+
+def fit_mode_classifier(extractor: FeatureExtractor, base: Policy, data: EditingData, cfg, seed: int
+                        ) -> ClassifierResult:
+    """Train g_phi on features of the original policy (cached), select by held-out loss, freeze it."""
+    x_tr, y_tr = cache_features(extractor, base, data.train, cfg.feature_draws, seed)
+    x_va, y_va = cache_features(extractor, base, data.val, cfg.feature_draws, seed + 1)
+    return train_classifier(x_tr, y_tr, x_va, y_va, len(data.modes), hidden=cfg.hidden, blocks=cfg.blocks,
+                            lr=cfg.lr, weight_decay=cfg.weight_decay, batch_size=cfg.batch_size,
+                            max_epochs=cfg.max_epochs, patience=cfg.patience, seed=seed)
+
+
+def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module, data: EditingData,
+                target: tuple[str, ...], cfg, seed: int) -> EditResult:
+    """The gated edit toward desired set ``target``."""
+    des_tr, und_tr = data.split_by_target(target, "train")
+    des_va, und_va = data.split_by_target(target, "val")
+    in_target = target_mask([data.modes.index(m) for m in target], len(data.modes))
+    settings = EditSettings(gamma=cfg.gamma, tau=cfg.tau, steps=cfg.steps, lr=cfg.lr,
+                            weight_decay=cfg.weight_decay, batch_size=cfg.batch_size, val_every=cfg.val_every,
+                            retain=cfg.retain, redirect=cfg.redirect)
+    return run_edit(base, extractor, classifier, des_tr, und_tr, des_va, und_va, in_target, settings, seed=seed,
+                    description=f"MoRE edit -> {'+'.join(target)} (seed {seed})")

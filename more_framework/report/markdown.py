@@ -1,0 +1,72 @@
+"""The human-readable run report (``report.md``), written from the same dict as ``report.json``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def write_markdown(report: dict, path: Path) -> Path:
+    r = report
+    L = [f"# MoRE run `{r['name']}`", ""]
+    if r.get("description"):
+        L += [r["description"], ""]
+    L += [
+        f"- task: `{r['task']}` (modes: {', '.join(r['modes'])})",
+        f"- base policy: `{r['base']['checkpoint']}` ({r['backbone']})",
+        f"- editing data: {r['editing_data']['source']}, episodes {r['editing_data']['episodes']} "
+        f"(train {r['editing_data']['train_episodes']}, held-out {r['editing_data']['val_episodes']})",
+        f"- labeler: `{r['labeler']}`; features: `{r['features']}`",
+        f"- edit: gamma={r['settings']['edit']['gamma']}, tau={r['settings']['edit']['tau']}, "
+        f"steps={r['settings']['edit']['steps']}, lr={r['settings']['edit']['lr']}, "
+        f"retain={r['settings']['edit']['retain']}, redirect={r['settings']['edit']['redirect']}",
+        f"- evaluation: {r['eval']['seeds']} held-out initial states per target, training seeds "
+        f"{r['eval']['training_seeds']}",
+        "",
+        "## Results per target",
+        "",
+        "| target S | base SR | base TCR | edited SR | edited TCR | edited rollouts | SR per training seed |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for t in r["targets"]:
+        b, e = t["base"], t["edited"]
+        per = ", ".join(f"{s['sr']:.0f}" for s in e["per_seed"])
+        L.append(f"| {t['label']} | {_pct(b['sr'])} | {_pct(b['tcr'])} | {_pct(e['sr'])} | {_pct(e['tcr'])} | "
+                 f"{e['n']} | {per} |")
+    s = r["summary"]
+    L += ["", "Avg / Max over targets:", "",
+          "| policy | SR avg / max | TCR avg / max |", "|---|---|---|",
+          f"| original | {_pct(s['base']['sr']['avg'])} / {_pct(s['base']['sr']['max'])} | "
+          f"{_pct(s['base']['tcr']['avg'])} / {_pct(s['base']['tcr']['max'])} |",
+          f"| MoRE | {_pct(s['edited']['sr']['avg'])} / {_pct(s['edited']['sr']['max'])} | "
+          f"{_pct(s['edited']['tcr']['avg'])} / {_pct(s['edited']['tcr']['max'])} |", ""]
+    lat = r.get("latency")
+    if lat:
+        L += ["## Inference latency", "",
+              f"One `predict_action_chunk` call (batch 1), median of {lat['repeats']} interleaved calls: base "
+              f"{lat['base_ms']:.2f} ms, edited {lat['edited_ms']:.2f} ms, ratio **{lat['ratio']:.3f}** "
+              "(the edited checkpoint has the base policy's modules and inference path).", ""]
+    L += ["## Classifier and edit", "", "| training seed | classifier held-out acc | target | best edit step | "
+          "held-out loss | edit wall s |", "|---|---|---|---|---|---|"]
+    for t in r["targets"]:
+        for ps in t["edited"]["per_seed"]:
+            c = r["classifier"][str(ps["training_seed"])]
+            L.append(f"| {ps['training_seed']} | {100 * c['val_accuracy']:.1f}% | {t['label']} | "
+                     f"{ps['edit']['best_step']} | {ps['edit']['best_val_loss']:.4f} | {ps['edit']['wall_s']:.0f} |")
+    L += [""]
+    art = r.get("artifacts", {})
+    if art.get("plot"):
+        L += ["## Rollouts", "", f"![rollouts]({Path(art['plot']).name})", ""]
+    for name, img in art.get("frames", {}).items():
+        L += [f"![{name}]({Path(img).name})"]
+    if art.get("rerun"):
+        L += [f"Rerun recording: `{art['rerun']}` (open with `rerun {Path(art['rerun']).name}`).", ""]
+    pub = [t for t in r["targets"] if t.get("zoo_entry")]
+    if pub:
+        L += ["## Published", ""] + [f"- {t['label']}: `{t['zoo_entry']}`" for t in pub] + [""]
+    L += [f"Wall time: {r['timing']['total_s']:.0f} s.", ""]
+    path.write_text("\n".join(L))
+    return path

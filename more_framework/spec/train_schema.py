@@ -1,0 +1,41 @@
+"""The training spec of ``more train``: a base policy (or a filtered-retrain reference) from demonstrations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import Field
+
+from .schema import EvalSection, PluginRef, _Strict
+
+
+class BackboneSection(_Strict):
+    name: str = Field(min_length=1)
+    config: dict[str, Any] = Field(default_factory=dict, description="architecture overrides")
+
+
+class TrainPublish(_Strict):
+    enabled: bool = True
+    zoo: str | None = None
+    name: str = Field(min_length=1, description="zoo entry name, e.g. push_t/dp-base")
+
+
+class TrainSpec(_Strict):
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")
+    description: str = ""
+    zoo: str = "zoo"
+    task: PluginRef
+    backbone: BackboneSection
+    dataset: str = Field(min_length=1)
+    labeler: PluginRef = Field(default_factory=lambda: PluginRef(name="annotation"))
+    keep_modes: list[str] | None = Field(
+        default=None, description="train only on episodes of these modes (the filtered-retrain reference)")
+    only_successful: bool = True
+    training: dict[str, Any] = Field(default_factory=dict, description="overrides of the backbone's recipe")
+    seed: int = 0
+    eval: EvalSection = Field(default_factory=EvalSection)
+    targets: list[list[str]] | None = Field(
+        default=None, description="desired sets to report SR for; default: every single mode")
+    publish: TrainPublish
+    state_dir: str = Field(default="runs/train/{name}/state", description="resumable training snapshots")
+    output_dir: str = "runs/train/{name}"

@@ -1,0 +1,138 @@
+"""The Diffusion Policy backbone: shapes, the DDPM loss, DDIM sampling, checkpoints and the feature gradient."""
+
+import json
+
+import pytest
+import torch
+
+from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
+from more_plugins.diffusion_policy.features import DPActionReconstruction
+
+TINY = {"down_dims": [8, 16], "diffusion_step_embed_dim": 8, "n_groups": 4, "horizon": 8, "n_action_steps": 4}
+
+
+@pytest.fixture
+def policy():
+    torch.manual_seed(0)
+    return DiffusionPolicyBackbone().build(TINY, obs_shapes={"state": (5,)}, action_dim=2)
+
+
+def batch(b=6):
+    g = torch.Generator().manual_seed(1)
+    return {"obs": {"state": torch.randn(b, 2, 5, generator=g) * 50 + 250},
+            "action": torch.randn(b, 8, 2, generator=g) * 50 + 250,
+            "mode": torch.zeros(b, dtype=torch.long)}
+
+
+def test_schedulers_follow_the_recipe(policy):
+    assert policy.noise_scheduler.config.num_train_timesteps == 100
+    assert policy.noise_scheduler.config.beta_schedule == "squaredcos_cap_v2"
+    assert policy.noise_scheduler.config.prediction_type == "epsilon"
+    assert type(policy.inference_scheduler).__name__ == "DDIMScheduler"
+    policy.inference_scheduler.set_timesteps(policy.config.num_inference_steps)
+    assert len(policy.inference_scheduler.timesteps) == 10
+
+
+def test_bc_loss_is_epsilon_mse(policy):
+    b = batch()
+    policy.fit_normalizers(b["obs"], b["action"])
+    t = torch.randint(0, 100, (6,))
+    noise = torch.randn(6, 8, 2)
+    loss = policy.bc_loss(b, timesteps=t, noise=noise)
+    x0 = policy.action_normalizer.normalize(b["action"])
+    xt = policy.noise_scheduler.add_noise(x0, noise, t)
+    eps = policy.model(xt, t, policy.condition(b["obs"]))
+    assert loss.shape == (6,)
+    assert torch.allclose(loss, ((eps - noise) ** 2).mean(dim=(1, 2)), atol=1e-6)
+
+
+def test_x0_reconstruction_inverts_the_forward_process(policy):
+    x0 = torch.randn(4, 8, 2)
+    noise = torch.randn(4, 8, 2)
+    t = torch.tensor([0, 10, 50, 90])
+    xt = policy.noise_scheduler.add_noise(x0, noise, t)
+    # with the true noise, the reconstruction is exact
+    assert torch.allclose(policy.predicted_clean_action(xt, noise, t), x0, atol=1e-3)
+
+
+def test_sampling_shapes_and_determinism(policy):
+    b = batch(3)
+    policy.fit_normalizers(b["obs"], b["action"])
+    a1 = policy.predict_action_chunk(b["obs"], generator=torch.Generator().manual_seed(3))
+    a2 = policy.predict_action_chunk(b["obs"], generator=torch.Generator().manual_seed(3))
+    assert a1.shape == (3, 4, 2)
+    assert torch.equal(a1, a2)
+
+
+def test_training_reduces_the_loss(policy):
+    b = batch(32)
+    policy.fit_normalizers(b["obs"], b["action"])
+    opt = torch.optim.Adam(policy.parameters(), 3e-3)
+    g = torch.Generator().manual_seed(0)
+    first = policy.bc_loss(b, generator=torch.Generator().manual_seed(9)).mean().item()
+    for _ in range(150):
+        loss = policy.bc_loss(b, generator=g).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    last = policy.bc_loss(b, generator=torch.Generator().manual_seed(9)).mean().item()
+    assert last < 0.7 * first
+
+
+def test_feature_gradient_reaches_the_unet_through_x0_hat(policy):
+    b = batch()
+    policy.fit_normalizers(b["obs"], b["action"])
+    fx = DPActionReconstruction()
+    f = fx.features(policy, b, generator=torch.Generator().manual_seed(0))
+    cond_dim = policy.config.global_cond_dim
+    assert f.shape == (6, cond_dim + 8 * 2)
+    # the condition part is policy-independent: no graph
+    w = torch.randn(f.shape[1])
+    w[:cond_dim] = 0
+    (f * w).sum().backward()
+    grads = [p.grad for p in policy.model.parameters()]
+    assert all(g is not None for g in grads)
+    assert sum(float(g.abs().sum()) for g in grads) > 0
+    # the condition c_t does not depend on the weights
+    f2 = fx.features(policy, b, generator=torch.Generator().manual_seed(0))
+    g2 = torch.autograd.grad(f2[:, :cond_dim].sum(), list(policy.model.parameters()), allow_unused=True)
+    assert all(g is None or float(g.abs().sum()) == 0.0 for g in g2)
+
+
+def test_feature_gradient_matches_finite_difference(policy):
+    b = batch(2)
+    policy.fit_normalizers(b["obs"], b["action"])
+    fx = DPActionReconstruction()
+    p = policy.model.final_conv[1].bias
+    def f():
+        return fx.features(policy, b, generator=torch.Generator().manual_seed(5))[:, -16:].sum()
+    out = f()
+    out.backward()
+    g = p.grad[0].item()
+    eps = 1e-3
+    with torch.no_grad():
+        p[0] += eps
+    up = f().item()
+    with torch.no_grad():
+        p[0] -= 2 * eps
+    down = f().item()
+    assert g == pytest.approx((up - down) / (2 * eps), rel=2e-2)
+
+
+def test_checkpoint_round_trip(policy, tmp_path):
+    b = batch()
+    policy.fit_normalizers(b["obs"], b["action"])
+    bb = DiffusionPolicyBackbone()
+    files = bb.save(policy, tmp_path)
+    assert sorted(files) == ["config.json", "model.safetensors"]
+    assert json.loads((tmp_path / "config.json").read_text())["down_dims"] == [8, 16]
+    loaded = bb.load(tmp_path)
+    a = policy.predict_action_chunk(b["obs"], generator=torch.Generator().manual_seed(0))
+    c = loaded.predict_action_chunk(b["obs"], generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, c)
+
+
+def test_config_rejects_bad_horizon():
+    with pytest.raises(ValueError, match="divisible"):
+        DiffusionPolicyBackbone().build({"down_dims": [8, 16, 32], "horizon": 10}, obs_shapes={"state": (5,)},
+                                        action_dim=2)
