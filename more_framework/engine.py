@@ -197,8 +197,8 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         "code": code_fingerprint(),
         "spec": spec_dict,
     }
-    jpath = out / "report.json"
+    jpath, mpath = out / "report.json", out / "report.md"
+    artifacts.update(json=str(jpath), markdown=str(mpath))
     jpath.write_text(json.dumps(report, indent=2, default=float))
-    artifacts["json"] = str(jpath)
-    mpath = write_markdown(report, out / "report.md")
+    write_markdown(report, mpath)
     return RunResult(report, jpath, mpath, out)

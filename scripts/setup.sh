@@ -9,7 +9,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 . .venv/bin/activate
 stamp=.venv/.more-installed
-want=$(cat pyproject.toml constraints/cpu.txt tests/example_plugin/pyproject.toml 2>/dev/null | sha256sum | cut -d' ' -f1)
+want=$(cat pyproject.toml constraints/cpu.txt examples/more-mlp-policy/pyproject.toml 2>/dev/null | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   python -m pip install -q --upgrade pip
   # the constraints file pins the CPU build of torch that lies on these machines

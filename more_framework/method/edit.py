@@ -110,8 +110,8 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
             bar.advance(1)
             if step % s.val_every == 0 or step == s.steps:
                 v = held_out()
-                history.append({"step": step, "loss": float(terms.total), "retain": float(terms.retain),
-                                "redirect": float(terms.redirect), "gate": terms.gate_fraction,
+                history.append({"step": step, "loss": float(terms.total.detach()), "retain": float(terms.retain.detach()),
+                                "redirect": float(terms.redirect.detach()), "gate": terms.gate_fraction,
                                 "val_loss": float(v.total), "val_retain": float(v.retain),
                                 "val_redirect": float(v.redirect), "val_gate": v.gate_fraction})
                 if float(v.total) < best_loss:

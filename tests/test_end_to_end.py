@@ -1,0 +1,111 @@
+"""Tiny end-to-end runs on the real Push-T simulator: demos -> `more train` -> `more apply` -> zoo -> report."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from more_framework.data.demos import generate_demos
+from more_framework.data.episodes import save_episodes
+from more_framework.engine import run_spec
+from more_framework.spec.loader import load_spec, load_yaml_model
+from more_framework.spec.train_schema import TrainSpec
+from more_framework.training.run import run_training
+from more_framework.zoo.store import ZooStore
+from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
+from more_plugins.push_t.task import PushTTask
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("ws")
+    task = PushTTask()
+    eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
+    save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
+    spec = load_yaml_model(ROOT / "specs/train/push_t_dp_base.yaml", TrainSpec, [
+        f"zoo={ws / 'zoo'}", f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
+        "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2", "task.options.max_episode_steps=24",
+        f"state_dir={ws / 'train_state'}", f"output_dir={ws / 'train'}"])
+    report = run_training(spec)
+    return ws, report
+
+
+def test_more_train_publishes_a_base_policy_with_provenance(workspace):
+    ws, report = workspace
+    assert report["zoo_entry"] == "push_t/dp-base@1"
+    entry = ZooStore(ws / "zoo").resolve("push_t/dp-base")
+    prov = entry.provenance
+    assert prov["kind"] == "base" and prov["backbone"] == "diffusion_policy"
+    assert prov["data"]["episodes"] == {"left": 5, "right": 5}
+    assert len(prov["data"]["fingerprint"]) == 64 and len(prov["code"]["sha256"]) == 64
+    assert prov["training"]["steps"] == 60
+    assert set(prov["metrics"]["targets"]) == {"left", "right"}
+    # a snapshot was written for resuming
+    assert (ws / "train_state" / "state.safetensors").exists()
+
+
+def test_tiny_edit_end_to_end(workspace):
+    ws, _ = workspace
+    spec = load_spec(ROOT / "specs/push_t.yaml", [
+        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+        "classifier.max_epochs=3", "classifier.feature_draws=1", "edit.steps=8", "edit.val_every=4",
+        "edit.gamma=1.0", "eval.seeds=3", "eval.latency_repeats=3", "task.options.max_episode_steps=24",
+        f"output_dir={ws / 'run'}"])
+    res = run_spec(spec)
+    rep = json.loads(res.report_json.read_text())
+    assert [t["label"] for t in rep["targets"]] == ["left", "right"]
+    for t in rep["targets"]:
+        for side in ("base", "edited"):
+            assert t[side]["n"] == 3
+            assert 0.0 <= t[side]["sr"] <= t[side]["tcr"] <= 100.0
+        hist = t["edited"]["per_seed"][0]["edit"]["history"]
+        assert [h["step"] for h in hist] == [0, 4, 8]
+    assert rep["editing_data"]["episodes"] == {"left": 5, "right": 5}
+    assert rep["latency"]["ratio"] > 0
+    for art in ("plot", "rerun", "json"):
+        assert Path(rep["artifacts"][art]).stat().st_size > 0
+    assert "| left |" in res.report_md.read_text()
+    # the edited policies are in the zoo, verified, with their parent and the spec that made them
+    zoo = ZooStore(ws / "zoo")
+    base = DiffusionPolicyBackbone().load(zoo.resolve("push_t/dp-base").path)
+    for t in ("left", "right"):
+        e = zoo.resolve(f"push_t/dp-more-{t}")
+        prov = e.provenance
+        assert prov["kind"] == "edited" and prov["target"] == [t]
+        assert prov["parent"]["ref"] == "push_t/dp-base@1"
+        assert prov["spec"]["edit"]["gamma"] == 1.0
+        edited = DiffusionPolicyBackbone().load(e.path)
+        # same architecture and inference path, different weights
+        assert edited.state_dict().keys() == base.state_dict().keys()
+        assert any(not torch.equal(a, b) for a, b in zip(edited.model.parameters(), base.model.parameters()))
+        assert torch.equal(edited.obs_normalizer.low, base.obs_normalizer.low)
+
+
+def test_cli_apply_prints_report_paths(workspace):
+    ws, _ = workspace
+    env = dict(os.environ, MORE_PROGRESS="0")
+    r = subprocess.run([sys.executable, "-m", "more_framework.cli", "apply", str(ROOT / "specs/push_t.yaml"),
+                        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+                        "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1",
+                        "edit.steps=2", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
+                        "task.options.max_episode_steps=16", "publish.enabled=false", f"output_dir={ws / 'cli'}"],
+                       capture_output=True, text=True, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"REPORT_MD={ws / 'cli' / 'report.md'}" in r.stdout
+    assert f"REPORT_JSON={ws / 'cli' / 'report.json'}" in r.stdout
+    assert not (ws / "cli" / "rollouts.rrd").exists()
+
+
+def test_fetch_exports_a_deployable_policy(workspace, tmp_path):
+    ws, _ = workspace
+    out = ZooStore(ws / "zoo").fetch("push_t/dp-base", tmp_path / "deploy")
+    pol = DiffusionPolicyBackbone().load(out)
+    a = pol.predict_action_chunk({"state": torch.full((1, 2, 5), 250.0)}, generator=torch.Generator().manual_seed(0))
+    assert a.shape == (1, 8, 2)

@@ -1,0 +1,87 @@
+"""MoRE on a problem small enough to check exactly: a Diffusion Policy that draws one of two action chunks
+(up or down) with equal probability is edited toward one of them, through the real classifier and gated edit."""
+
+import pytest
+import torch
+
+from more_framework.data.windows import Windows
+from more_framework.method.classifier import train_classifier
+from more_framework.method.edit import EditSettings, run_edit
+from more_framework.method.losses import target_mask
+from more_framework.method.more import cache_features
+from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
+from more_plugins.diffusion_policy.features import DPActionReconstruction
+
+H = 8
+
+
+def make_windows(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(n, 2, 2, generator=g) * 2 - 1
+    mode = torch.randint(0, 2, (n,), generator=g)
+    ramp = torch.linspace(0, 1, H).view(1, H, 1)
+    sign = (1 - 2 * mode).float().view(-1, 1, 1)  # mode 0: up, mode 1: down
+    action = sign * ramp + 0.02 * torch.randn(n, H, 1, generator=g)
+    return Windows({"state": obs}, action, torch.arange(n), torch.zeros(n, dtype=torch.long), mode)
+
+
+def up_fraction(policy, n=256, seed=0):
+    obs = {"state": torch.rand(n, 2, 2, generator=torch.Generator().manual_seed(seed)) * 2 - 1}
+    a = policy.sample_actions(obs, generator=torch.Generator().manual_seed(seed))
+    return float((a[:, -1, 0] > 0).float().mean())
+
+
+def train_bimodal_policy():
+    torch.manual_seed(0)
+    pol = DiffusionPolicyBackbone().build(
+        {"down_dims": [16, 32], "diffusion_step_embed_dim": 16, "n_groups": 4, "horizon": H, "n_action_steps": 4},
+        obs_shapes={"state": (2,)}, action_dim=1)
+    w = make_windows(2048, 0)
+    pol.fit_normalizers(w.obs, w.action)
+    opt = torch.optim.AdamW(pol.parameters(), 3e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(600):
+        loss = pol.bc_loss(w.batch(torch.randint(0, len(w), (128,), generator=g)), generator=g).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    pol.eval()
+    return pol
+
+
+@pytest.fixture(scope="module")
+def bimodal_policy():
+    return train_bimodal_policy()
+
+
+def test_base_policy_is_mixed_mode(bimodal_policy):
+    assert 0.3 < up_fraction(bimodal_policy) < 0.7
+
+
+@pytest.mark.parametrize("target, retain", [(0, True), (1, True), (1, False)])
+def test_more_edit_redirects_toward_the_target_mode(bimodal_policy, target, retain):
+    """Full MoRE, and the redirect term alone (no imitation of the target mode at all): the frozen classifier's
+    gradient through x0-hat is what moves the policy."""
+    fx = DPActionReconstruction()
+    tr, va = make_windows(1024, 1), make_windows(256, 2)
+    x, y = cache_features(fx, bimodal_policy, tr, draws=2, seed=0)
+    xv, yv = cache_features(fx, bimodal_policy, va, draws=2, seed=1)
+    clf = train_classifier(x, y, xv, yv, 2, max_epochs=15, seed=0)
+    assert clf.val_accuracy > 0.7  # the features carry the mode
+
+    def part(w, des):
+        return w.subset(w.mode == target if des else w.mode != target)
+
+    s = EditSettings(gamma=0.05, tau=0.5, steps=120, lr=1e-3, batch_size=128, val_every=20, retain=retain)
+    res = run_edit(bimodal_policy, fx, clf.classifier, part(tr, True), part(tr, False), part(va, True),
+                   part(va, False), target_mask([target], 2), s, seed=0)
+    frac = up_fraction(res.policy)
+    achieved = frac if target == 0 else 1 - frac
+    assert achieved > 0.85
+    # zero added inference cost: the edited policy is the same modules with the same tensors' shapes
+    base_sd, ed_sd = bimodal_policy.state_dict(), res.policy.state_dict()
+    assert base_sd.keys() == ed_sd.keys()
+    assert all(base_sd[k].shape == ed_sd[k].shape for k in base_sd)
+    assert type(res.policy) is type(bimodal_policy)
+    # the base policy itself is untouched
+    assert 0.3 < up_fraction(bimodal_policy) < 0.7

@@ -1,0 +1,81 @@
+"""Plugin discovery and resolution: built-ins and a separately installed third-party package both register
+through the ``more_framework`` entry-point group."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from more_framework.plugin_api.manager import PluginError, Registry
+from more_framework.resolve import resolve_spec
+from more_framework.spec.loader import SpecError, load_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "more-mlp-policy"
+
+
+def test_builtins_register_through_entry_points():
+    reg = Registry()
+    assert "push_t" in reg.names("task")
+    assert "diffusion_policy" in reg.names("backbone")
+    assert "dp_action_reconstruction" in reg.names("feature_extractor")
+    assert {"geometry", "annotation"} <= set(reg.names("labeler"))
+    info = reg.get("backbone", "diffusion_policy")
+    assert info.provider == "more-framework"
+
+
+def test_unknown_name_lists_installed_plugins():
+    reg = Registry()
+    with pytest.raises(PluginError) as e:
+        reg.get("labeler", "oracle")
+    assert "no labeler plugin named 'oracle'" in str(e.value)
+    assert "annotation, geometry" in str(e.value)
+
+
+def test_bad_plugin_options_are_reported():
+    with pytest.raises(PluginError, match="bad options for labeler plugin 'geometry'"):
+        Registry().create("labeler", "geometry", {"colour": "red"})
+
+
+@pytest.fixture(scope="module")
+def example_site(tmp_path_factory):
+    """Install the example third-party package (its own pyproject and entry point) into a private directory."""
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--no-index", "--target", str(target), str(EXAMPLE)], check=True)
+    return target
+
+
+def test_third_party_package_registers_via_entry_point(example_site, monkeypatch):
+    monkeypatch.syspath_prepend(str(example_site))
+    reg = Registry()
+    info = reg.get("backbone", "mlp_policy")
+    assert info.provider == "more-mlp-policy"
+    assert reg.get("feature_extractor", "mlp_chunk").provider == "more-mlp-policy"
+    assert "threshold" in reg.names("labeler")
+    # the built-ins are still there
+    assert "diffusion_policy" in reg.names("backbone")
+
+
+def test_more_plugins_command_lists_third_party(example_site):
+    env = dict(os.environ, PYTHONPATH=str(example_site), COLUMNS="200")
+    r = subprocess.run([sys.executable, "-m", "more_framework.cli", "plugins"], capture_output=True, text=True,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout + r.stderr
+    assert "mlp_policy" in out and "more-mlp-policy" in out
+    assert "dp_action_reconstruction" in out
+
+
+def test_incompatible_feature_extractor_fails_at_resolve(example_site, monkeypatch, tmp_path):
+    monkeypatch.syspath_prepend(str(example_site))
+    monkeypatch.chdir(ROOT)
+    spec = load_spec("specs/push_t.yaml", ["policy.backbone=mlp_policy", f"policy.checkpoint={tmp_path}"])
+    with pytest.raises(SpecError) as e:
+        resolve_spec(spec, registry=Registry())
+    msg = str(e.value)
+    assert "features.name: feature extractor 'dp_action_reconstruction' does not support backbone 'mlp_policy'" \
+        in msg
+    assert "extractors for 'mlp_policy': mlp_chunk" in msg
