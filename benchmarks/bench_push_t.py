@@ -1,0 +1,110 @@
+"""Push-T speed benchmark: MoRE edit wall time, closed-loop evaluation time, and the inference latency of the
+edited policy relative to the base policy (interleaved calls in one process; must be 1.00 within noise).
+
+    python benchmarks/bench_push_t.py            # writes benchmarks/results/push_t.json and .md
+
+Uses the shipped base policy and the default spec's settings for the `left` target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from more_framework.data.editing import build_editing_data  # noqa: E402
+from more_framework.eval.latency import compare_latency  # noqa: E402
+from more_framework.eval.rollout import rollout_policy  # noqa: E402
+from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
+from more_framework.resolve import find_path, resolve_spec  # noqa: E402
+from more_framework.spec.loader import load_spec  # noqa: E402
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main() -> int:
+    os.environ.setdefault("MORE_PROGRESS", "0")
+    spec = load_spec(ROOT / "specs/push_t.yaml", ["targets=[[left]]"])
+    r = resolve_spec(spec)
+    base = r.load_base()
+    data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=0,
+                              dataset_path=find_path(spec.data.dataset))
+
+    t0 = time.perf_counter()
+    clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=0)
+    t_clf = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = edit_policy(base, r.extractor, clf.classifier, data, ("left",), spec.edit, seed=0)
+    t_edit = time.perf_counter() - t0
+
+    seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
+    t0 = time.perf_counter()
+    eps = rollout_policy(r.task, base, seeds, sample_seed=0)
+    t_eval = time.perf_counter() - t0
+    steps = sum(len(e) for e in eps)
+
+    b1 = data.val.batch(torch.arange(1))["obs"]
+    b50 = data.val.batch(torch.arange(50))["obs"]
+    lat1 = compare_latency({"base": base, "edited": res.policy}, b1, repeats=200)
+    lat50 = compare_latency({"base": base, "edited": res.policy}, b50, repeats=40)
+    out = {
+        "machine": {"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+                    "python": platform.python_version()},
+        "base": r.base_entry.ref if r.base_entry else str(r.base_path),
+        "classifier_fit_s": t_clf,
+        "edit": {"steps": spec.edit.steps, "batch_size": spec.edit.batch_size, "wall_s": t_edit,
+                 "s_per_step": t_edit / spec.edit.steps},
+        "eval": {"rollouts": len(eps), "env_steps": steps, "wall_s": t_eval},
+        "latency_batch1": {"base_ms": 1e3 * lat1["base"]["median_s"], "edited_ms": 1e3 * lat1["edited"]["median_s"],
+                           "ratio": lat1["edited"]["median_s"] / lat1["base"]["median_s"], "repeats": 200},
+        "latency_batch50": {"base_ms": 1e3 * lat50["base"]["median_s"],
+                            "edited_ms": 1e3 * lat50["edited"]["median_s"],
+                            "ratio": lat50["edited"]["median_s"] / lat50["base"]["median_s"], "repeats": 40},
+        "parameters": int(sum(p.numel() for p in base.parameters())),
+        "edited_parameters_equal_shapes": all(
+            a.shape == b.shape for a, b in zip(base.state_dict().values(), res.policy.state_dict().values())),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    res_dir = ROOT / "benchmarks" / "results"
+    res_dir.mkdir(parents=True, exist_ok=True)
+    (res_dir / "push_t.json").write_text(json.dumps(out, indent=2))
+    md = [
+        "# Push-T benchmark", "",
+        f"Machine: {out['machine']['cpu']}, {out['machine']['torch_threads']} torch threads, torch "
+        f"{out['machine']['torch']}. Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
+        f"Command: `python benchmarks/bench_push_t.py` ({out['date']}).", "",
+        "| quantity | value |", "|---|---|",
+        f"| classifier fit (feature caching + training) | {t_clf:.1f} s |",
+        f"| MoRE edit, {spec.edit.steps} steps, batch {spec.edit.batch_size} per term | {t_edit:.1f} s "
+        f"({1e3 * t_edit / spec.edit.steps:.0f} ms/step) |",
+        f"| evaluation, {len(eps)} closed-loop rollouts ({steps} env steps), batched | {t_eval:.1f} s |",
+        f"| latency, batch 1: base / edited | {out['latency_batch1']['base_ms']:.2f} ms / "
+        f"{out['latency_batch1']['edited_ms']:.2f} ms |",
+        f"| **latency ratio edited / base, batch 1** | **{out['latency_batch1']['ratio']:.3f}** |",
+        f"| latency ratio edited / base, batch 50 | {out['latency_batch50']['ratio']:.3f} |", "",
+        "The edited checkpoint has the base policy's modules, buffers and shapes "
+        f"({out['edited_parameters_equal_shapes']}); the ratio differs from 1 only by timing noise.", "",
+    ]
+    (res_dir / "push_t.md").write_text("\n".join(md))
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

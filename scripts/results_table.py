@@ -1,0 +1,122 @@
+"""Write the results tables of docs/results.md from the reports of the runs named below.
+
+Each row names the command that produces its report; run the commands (scripts/results_push_t.sh runs them all),
+then `python scripts/results_table.py` rewrites the generated block of docs/results.md.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BEGIN, END = "<!-- generated:push_t:begin -->", "<!-- generated:push_t:end -->"
+
+# (row, report path, how to read it, command)
+SEEDS = "eval.training_seeds=[0,1,2]"
+PUSH_T_ROWS = [
+    ("Original policy", "runs/push_t_demos/report.json", "base",
+     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}  (its base-policy rows)"),
+    ("MoRE (demos 40L + 56R)", "runs/push_t_demos/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
+    ("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
+     f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}"),
+    ("Filtered-retrain ref.", ["runs/train/push_t_dp_filtered_left/report.json",
+                               "runs/train/push_t_dp_filtered_right/report.json"], "train",
+     "more train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_{left,right} keep_modes=[{left,right}] "
+     "targets=[[{left,right}]] publish.name=push_t/dp-filtered-{left,right}"),
+]
+ABLATION_ROWS = [
+    ("MoRE (full)", "runs/push_t_demos/report.json", "edited", f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
+    ("retain only", "runs/push_t_retain_only/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {SEEDS}"),
+    ("redirect only", "runs/push_t_redirect_only/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {SEEDS}"),
+]
+TAU_ROWS = [(f"tau = {t}", f"runs/push_t_tau{t}/report.json" if t != 0.5 else "runs/push_t_demos/report.json",
+             "edited", f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {SEEDS}"
+             if t != 0.5 else f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}")
+            for t in (0.2, 0.5, 0.7, 1.0)]
+
+PAPER = {
+    "Original policy": "50.0 / 54.0 | 100.0 / 100.0",
+    "MoRE (demos 40L + 56R)": "98.3 / 100.0 | 98.7 / 100.0",
+    "MoRE (rollouts)": "88.0 / 98.0 | 88.0 / 98.0",
+    "Filtered-retrain ref.": "100.0 / 100.0 | 100.0 / 100.0",
+}
+
+
+def _load(path):
+    p = ROOT / path
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def _row(kind, src):
+    """-> (per-target {label: (sr, tcr, n)}, note) or None if the report is missing."""
+    if kind == "train":
+        per = {}
+        for p in src:
+            r = _load(p)
+            if r is None:
+                return None
+            for label, m in r["metrics"]["targets"].items():
+                per[label] = (m["sr"], m["tcr"], m["n"])
+        return per
+    r = _load(src)
+    if r is None:
+        return None
+    return {t["label"]: (t[kind]["sr"], t[kind]["tcr"], t[kind]["n"]) for t in r["targets"]}
+
+
+def _fmt(per):
+    if per is None:
+        return "not run", "not run", "", ""
+    sr = [v[0] for v in per.values()]
+    tcr = [v[1] for v in per.values()]
+    n = sorted({v[2] for v in per.values()})
+    cells = ", ".join(f"{k} {v[0]:.1f}/{v[1]:.1f}" for k, v in per.items())
+    return (f"{sum(sr) / len(sr):.1f} / {max(sr):.1f}", f"{sum(tcr) / len(tcr):.1f} / {max(tcr):.1f}",
+            cells, "/".join(str(x) for x in n))
+
+
+def table(rows, paper=None) -> str:
+    head = "| method | SR Avg / Max | TCR Avg / Max | per target SR/TCR | rollouts per target |"
+    sep = "|---|---|---|---|---|"
+    if paper:
+        head += " paper SR | paper TCR |"
+        sep += "---|---|"
+    lines = [head, sep]
+    for name, src, kind, _ in rows:
+        sr, tcr, cells, n = _fmt(_row(kind, src))
+        line = f"| {name} | {sr} | {tcr} | {cells} | {n} |"
+        if paper:
+            p = paper.get(name, "- | -").split(" | ")
+            line += f" {p[0]} | {p[1]} |"
+        lines.append(line)
+    lines += ["", "Commands:", ""] + [f"- {name}: `{cmd}`" for name, _, _, cmd in rows]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    block = "\n\n".join([
+        BEGIN,
+        "### Push-T (Diffusion Policy, 2 -> 1, targets left and right)\n\n" + table(PUSH_T_ROWS, PAPER),
+        "### Ablations (Push-T, editing from demonstrations)\n\n" + table(ABLATION_ROWS),
+        "### Gate threshold tau (Push-T, editing from demonstrations, gamma as in the spec)\n\n" + table(TAU_ROWS),
+        END,
+    ])
+    doc = ROOT / "docs" / "results.md"
+    text = doc.read_text()
+    if BEGIN in text:
+        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text, flags=re.S)
+    else:
+        text += "\n" + block + "\n"
+    doc.write_text(text)
+    print(f"updated {doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
