@@ -1,11 +1,11 @@
-"""The engine: spec -> resolved plugins -> labeled editing data -> classifier -> gated edit -> closed-loop eval
--> zoo + report. Each stage lives in its own module; this file only wires them in one direction."""
+"""The engine: spec -> resolved plugins -> labeled editing data -> method (MoRE by default) per target -> closed-loop
+eval -> zoo + report. Each stage lives in its own module; this file only wires them, in one direction."""
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +15,7 @@ from .data.editing import EditingData, build_editing_data
 from .eval.latency import compare_latency
 from .eval.metrics import avg_max, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
-from .method.more import edit_policy, fit_mode_classifier
+from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
 from .report.markdown import write_markdown
 from .report.plots import plot_rollouts
@@ -34,144 +34,166 @@ class RunResult:
     output_dir: Path
 
 
-def _eval_seeds(spec: EditSpec) -> list[int]:
-    return list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
+@dataclass
+class Prepared:
+    """Everything shared by all methods of a run: plugins, base policy, editing data, base-policy rollouts."""
+
+    resolved: Resolved
+    base: torch.nn.Module
+    data: EditingData
+    seeds: list[int]
+    base_eps: list
+    base_modes: list
+    base_rows: dict
+    spec_dict: dict
+    out: Path
+    timing: dict = field(default_factory=dict)
 
 
-def _latency(base, edited, data: EditingData, repeats: int) -> dict:
-    b = data.val.batch(torch.arange(1))
-    obs = {k: v for k, v in b["obs"].items()}
-    lat = compare_latency({"base": base, "edited": edited}, obs, repeats=repeats)
-    return {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
-            "ratio": lat["edited"]["median_s"] / lat["base"]["median_s"], "repeats": repeats}
+@dataclass
+class MethodRun:
+    name: str
+    kind: str
+    targets: list[dict]
+    summary: dict
+    edited_eps: dict
+    latency: dict | None
+    prepare_info: dict
+    timing: dict
 
 
-def publish_edited(r: Resolved, policy, target, metrics: dict, data: EditingData, training_seed: int,
-                   spec_dict: dict) -> str:
-    spec = r.spec
-    zoo = r.zoo if spec.publish.zoo is None else type(r.zoo)(find_path(spec.publish.zoo))
-    name = spec.publish.name.format(task=r.task.name, backbone=r.backbone.name, target=target_label(target),
-                                    name=spec.name)
-    prov = {
-        "kind": "edited",
-        "method": "more",
-        "backbone": r.backbone.name,
-        "task": r.task.name,
-        "target": list(target),
-        "parent": {"ref": r.base_entry.ref if r.base_entry else str(r.base_path),
-                   "digest": r.base_entry.digest if r.base_entry else None},
-        "spec": spec_dict,
-        "training_seed": training_seed,
-        "data": {"fingerprint": data.fingerprint, **data.summary},
-        "code": code_fingerprint(),
-        "environment": environment_info(),
-        "metrics": metrics,
-    }
-    entry = zoo.publish(name, lambda d: r.backbone.save(policy, d), prov)
-    return entry.ref
-
-
-def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> RunResult:
-    t_start = time.time()
+def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> Prepared:
     r = resolved or resolve_spec(spec, source=source)
     torch.manual_seed(spec.seed)
     out = find_path(".") / spec.output_dir.format(name=spec.name)
     out.mkdir(parents=True, exist_ok=True)
     spec_dict = spec_to_dict(spec)
     (out / "spec.resolved.json").write_text(json.dumps(spec_dict, indent=2))
-    timing: dict = {}
-
     console.print(f"[bold]more[/bold] {spec.name}: task {r.task.name}, backbone {r.backbone.name}, "
                   f"base {r.base_entry.ref if r.base_entry else r.base_path}")
     base = r.load_base()
-
+    timing = {}
     t = time.time()
     data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=spec.seed,
                               dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
     timing["editing_data_s"] = time.time() - t
     console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
                   f"{data.summary['val_windows']} held-out windows")
-
-    seeds = _eval_seeds(spec)
+    seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
     t = time.time()
     base_eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=spec.seed,
                               description="eval: base policy")
-    base_modes = [r.task.geometry_mode(e) for e in base_eps]
     timing["eval_base_s"] = time.time() - t
+    base_modes = [r.task.geometry_mode(e) for e in base_eps]
+    base_rows = {t_: rollout_summary([e.success for e in base_eps], base_modes, t_) for t_ in spec.target_sets()}
+    return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing)
 
+
+def _latency(base, policy, data: EditingData, repeats: int) -> dict:
+    obs = data.val.batch(torch.arange(1))["obs"]
+    lat = compare_latency({"base": base, "edited": policy}, obs, repeats=repeats)
+    return {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
+            "ratio": lat["edited"]["median_s"] / lat["base"]["median_s"], "repeats": repeats}
+
+
+def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dict, training_seed: int) -> str:
+    r, spec = p.resolved, p.resolved.spec
+    zoo = r.zoo if spec.publish.zoo is None else type(r.zoo)(find_path(spec.publish.zoo))
+    name = spec.publish.name.format(task=r.task.name, backbone=r.backbone.name, target=target_label(target),
+                                    name=spec.name, method=method.name)
+    prov = {
+        "kind": "edited",
+        "method": method.name,
+        "backbone": r.backbone.name,
+        "task": r.task.name,
+        "target": list(target),
+        "parent": {"ref": r.base_entry.ref if r.base_entry else str(r.base_path),
+                   "digest": r.base_entry.digest if r.base_entry else None},
+        "spec": p.spec_dict,
+        "training_seed": training_seed,
+        "data": {"fingerprint": p.data.fingerprint, **p.data.summary},
+        "code": code_fingerprint(),
+        "environment": environment_info(),
+        "metrics": metrics,
+    }
+    return zoo.publish(name, lambda d: r.backbone.save(policy, d), prov).ref
+
+
+def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodRun:
+    """One method over every target and training seed, each result evaluated on the same held-out seeds."""
+    r, spec = p.resolved, p.resolved.spec
+    ctx = MethodContext(r, p.base, p.data, p.spec_dict)
     targets = spec.target_sets()
-    base_rows = {t_: rollout_summary([e.success for e in base_eps], base_modes, t_) for t_ in targets}
     per_target = {t_: [] for t_ in targets}
-    edited_eps: dict = {}
-    classifier_info: dict = {}
-    published: dict = {}
-    edit_times, eval_times = [], []
-    latency = None
+    edited_eps, prepare_info, published = {}, {}, {}
+    edit_times, eval_times, latency = [], [], None
     for ts in spec.eval.training_seeds:
         t = time.time()
-        clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=ts)
-        classifier_info[str(ts)] = {"val_accuracy": clf.val_accuracy, "val_loss": clf.val_loss,
-                                    "train_accuracy": clf.train_accuracy, "best_epoch": clf.best_epoch,
-                                    "wall_s": time.time() - t}
-        console.print(f"classifier (seed {ts}): held-out accuracy {100 * clf.val_accuracy:.1f}% "
-                      f"(epoch {clf.best_epoch})")
+        info = method.prepare(ctx, ts) or {}
+        prepare_info[str(ts)] = {**info, "wall_s": time.time() - t}
+        if "classifier" in info:
+            console.print(f"classifier (seed {ts}): held-out accuracy {100 * info['classifier']['val_accuracy']:.1f}%")
         for target in targets:
-            res = edit_policy(base, r.extractor, clf.classifier, data, target, spec.edit, seed=ts)
-            edit_times.append(res.wall_s)
+            out = method.apply(ctx, target, ts)
+            edit_times.append(out.wall_s)
             t = time.time()
-            eps = rollout_policy(r.task, res.policy, seeds, split=spec.eval.split, sample_seed=spec.seed,
-                                 description=f"eval: edited -> {target_label(target)} (seed {ts})")
+            eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=spec.seed,
+                                 description=f"eval: {method.name} -> {target_label(target)} (seed {ts})")
             eval_times.append(time.time() - t)
             modes = [r.task.geometry_mode(e) for e in eps]
             summ = rollout_summary([e.success for e in eps], modes, target)
-            summ.update(training_seed=ts, edit={"best_step": res.best_step, "best_val_loss": res.best_val_loss,
-                                                "wall_s": res.wall_s, "history": res.history})
+            summ.update(training_seed=ts, edit={"wall_s": out.wall_s, **out.info})
             per_target[target].append(summ)
-            console.print(f"  -> {target_label(target)} (seed {ts}): SR {summ['sr']:.1f}  TCR {summ['tcr']:.1f}  "
-                          f"modes {summ['modes']}")
+            console.print(f"  {method.name} -> {target_label(target)} (seed {ts}): SR {summ['sr']:.1f}  "
+                          f"TCR {summ['tcr']:.1f}  modes {summ['modes']}")
             if ts == spec.eval.training_seeds[0]:
                 edited_eps[target] = (eps, modes)
                 if latency is None:
-                    latency = _latency(base, res.policy, data, spec.eval.latency_repeats)
-                if spec.publish.enabled:
-                    published[target] = publish_edited(r, res.policy, target, {
+                    latency = _latency(p.base, out.policy, p.data, spec.eval.latency_repeats)
+                if publish and spec.publish.enabled and method.kind == "edited":
+                    published[target] = publish_policy(p, method, out.policy, target, {
                         "sr": summ["sr"], "tcr": summ["tcr"], "n": summ["n"],
-                        "base_sr": base_rows[target]["sr"], "base_tcr": base_rows[target]["tcr"],
-                        "eval_seeds": [seeds[0], seeds[-1]]}, data, ts, spec_dict)
-    timing["edit_s"] = float(np.sum(edit_times))
-    timing["eval_edited_s"] = float(np.sum(eval_times))
-
-    target_rows = []
+                        "base_sr": p.base_rows[target]["sr"], "base_tcr": p.base_rows[target]["tcr"],
+                        "eval_seeds": [p.seeds[0], p.seeds[-1]]}, ts)
+    rows = []
     for target in targets:
-        b = base_rows[target]
         runs = per_target[target]
         n = sum(x["n"] for x in runs)
-        aligned = sum(x["completed_in_target"] for x in runs)
-        completed = sum(x["completed"] for x in runs)
-        edited = {"n": n, "sr": 100.0 * aligned / n, "tcr": 100.0 * completed / n,
+        edited = {"n": n, "sr": 100.0 * sum(x["completed_in_target"] for x in runs) / n,
+                  "tcr": 100.0 * sum(x["completed"] for x in runs) / n,
                   "sr_std_over_seeds": seed_std(runs, "sr"), "tcr_std_over_seeds": seed_std(runs, "tcr"),
-                  "per_seed": [{k: v for k, v in x.items()} for x in runs]}
-        target_rows.append({"target": list(target), "label": target_label(target), "base": b, "edited": edited,
-                            "zoo_entry": published.get(target)})
+                  "per_seed": runs}
+        rows.append({"target": list(target), "label": target_label(target), "base": p.base_rows[target],
+                     "edited": edited, "zoo_entry": published.get(target)})
     summary = {
-        "base": {"sr": avg_max([t["base"]["sr"] for t in target_rows]),
-                 "tcr": avg_max([t["base"]["tcr"] for t in target_rows])},
-        "edited": {"sr": avg_max([t["edited"]["sr"] for t in target_rows]),
-                   "tcr": avg_max([t["edited"]["tcr"] for t in target_rows])},
+        "base": {"sr": avg_max([t["base"]["sr"] for t in rows]), "tcr": avg_max([t["base"]["tcr"] for t in rows])},
+        "edited": {"sr": avg_max([t["edited"]["sr"] for t in rows]),
+                   "tcr": avg_max([t["edited"]["tcr"] for t in rows])},
     }
+    timing = {"edit_s": float(np.sum(edit_times)), "edit_s_per_target": float(np.mean(edit_times)),
+              "eval_s": float(np.sum(eval_times))}
+    return MethodRun(method.name, method.kind, rows, summary, edited_eps, latency, prepare_info, timing)
 
+
+def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> RunResult:
+    """``more apply``: the spec's method (MoRE unless ``method.name`` says otherwise) on every target."""
+    t_start = time.time()
+    p = prepare(spec, source, resolved)
+    r = p.resolved
+    method = r.method
+    mr = run_method(p, method)
+    out = p.out
     artifacts: dict = {}
-    panels = [("original policy", base_eps, base_modes)]
-    panels += [(f"MoRE -> {target_label(t_)}", *edited_eps[t_]) for t_ in targets]
+    targets = spec.target_sets()
+    panels = [("original policy", p.base_eps, p.base_modes)]
+    panels += [(f"{method.name} -> {target_label(t_)}", *mr.edited_eps[t_]) for t_ in targets]
     artifacts["plot"] = str(plot_rollouts(r.task, panels, list(spec.modes), out / "rollouts.png",
                                           title=f"{spec.name}: rollouts coloured by geometry mode"))
     if spec.eval.record_rerun:
-        groups = {"base": (base_eps, base_modes)}
-        groups.update({f"edited/{target_label(t_)}": edited_eps[t_] for t_ in targets})
-        rrd = record_rollouts(r.task, groups, list(spec.modes), out / "rollouts.rrd")
-        artifacts["rerun"] = str(rrd)
-    timing["total_s"] = time.time() - t_start
-
+        groups = {"base": (p.base_eps, p.base_modes)}
+        groups.update({f"{method.name}/{target_label(t_)}": mr.edited_eps[t_] for t_ in targets})
+        artifacts["rerun"] = str(record_rollouts(r.task, groups, list(spec.modes), out / "rollouts.rrd"))
+    timing = {**p.timing, **mr.timing, "total_s": time.time() - t_start}
     report = {
         "name": spec.name,
         "description": spec.description,
@@ -180,22 +202,23 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         "backbone": r.backbone.name,
         "features": r.extractor.name,
         "labeler": r.labeler.name,
-        "method": "more",
-        "method_kind": "edited weights (same inference path)",
+        "method": method.name,
+        "method_kind": method.kind,
         "base": {"checkpoint": r.base_entry.ref if r.base_entry else str(r.base_path),
                  "digest": r.base_entry.digest if r.base_entry else None},
-        "editing_data": data.summary,
-        "settings": {"edit": spec.edit.model_dump(), "classifier": spec.classifier.model_dump()},
+        "editing_data": p.data.summary,
+        "settings": {"edit": spec.edit.model_dump(), "classifier": spec.classifier.model_dump(),
+                     "method": spec.method.model_dump()},
         "eval": {"seeds": spec.eval.seeds, "seed_start": spec.eval.seed_start,
                  "training_seeds": list(spec.eval.training_seeds), "split": spec.eval.split},
-        "targets": target_rows,
-        "summary": summary,
-        "classifier": classifier_info,
-        "latency": latency,
+        "targets": mr.targets,
+        "summary": mr.summary,
+        "prepare": mr.prepare_info,
+        "latency": mr.latency,
         "timing": timing,
         "artifacts": artifacts,
         "code": code_fingerprint(),
-        "spec": spec_dict,
+        "spec": p.spec_dict,
     }
     jpath, mpath = out / "report.json", out / "report.md"
     artifacts.update(json=str(jpath), markdown=str(mpath))

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .plugin_api.interfaces import Backbone, FeatureExtractor, Labeler, Policy, Task
+from .plugin_api.interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Policy, Task
 from .plugin_api.manager import PluginError, Registry, default_registry
 from .spec.loader import SpecError
 from .spec.schema import EditSpec
@@ -37,6 +37,7 @@ class Resolved:
     backbone: Backbone
     extractor: FeatureExtractor
     labeler: Labeler
+    method: EditMethod
     zoo: ZooStore
     base_entry: ZooEntry | None
     base_path: Path
@@ -72,6 +73,7 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     extractor = _plugin(registry, "feature_extractor", spec.features.name, spec.features.options,
                         "features.name", source)
     labeler = _plugin(registry, "labeler", spec.labeler.name, spec.labeler.options, "labeler.name", source)
+    method = create_method(registry, backbone.name, spec.method.name, spec.method.options, source)
     if backbone.name not in extractor.supported_backbones:
         raise SpecError(source, [
             f"features.name: feature extractor {extractor.name!r} does not support backbone {backbone.name!r} "
@@ -92,4 +94,14 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "
                                  f"`more demos {task.name} --out {spec.data.dataset}`"])
-    return Resolved(spec, task, backbone, extractor, labeler, zoo, entry, path)
+    return Resolved(spec, task, backbone, extractor, labeler, method, zoo, entry, path)
+
+
+def create_method(registry: Registry, backbone: str, name: str, options: dict, source: str = "<spec>",
+                  field: str = "method.name") -> EditMethod:
+    """An edit-method plugin, refused if it does not work with ``backbone``."""
+    method = _plugin(registry, "method", name, options, field, source)
+    if method.supported_backbones and backbone not in method.supported_backbones:
+        raise SpecError(source, [f"{field}: method {name!r} does not support backbone {backbone!r} "
+                                 f"(it supports: {', '.join(method.supported_backbones)})"])
+    return method

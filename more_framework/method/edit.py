@@ -2,8 +2,8 @@
 
 Each step draws a batch of desired-mode windows (retain: the backbone's own BC loss) and a batch of
 undesired-mode windows (redirect: the subset loss of the *frozen* classifier on features recomputed under the
-current policy, applied only where the source mode's probability is below tau). The checkpoint with the lowest
-held-out editing loss (same objective, fixed noise) is returned. The classifier never becomes part of the
+current policy, applied only where the source mode's probability is below tau). Of the checkpoints saved every
+``val_every`` steps, the one with the lowest held-out editing loss (same objective, fixed noise) is returned. The classifier never becomes part of the
 policy: the result has exactly the base policy's modules and inference path.
 """
 
@@ -93,8 +93,8 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
 
     t0 = time.time()
     v = held_out()
-    best_loss, best_step = float(v.total), 0
-    best_state = copy.deepcopy(policy.state_dict())
+    # the base policy (step 0) is reported but is not a candidate: the result is always an edited checkpoint
+    best_loss, best_step, best_state = float("inf"), 0, None
     history = [{"step": 0, "val_loss": float(v.total), "val_retain": float(v.retain),
                 "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}]
     with progress_bar(total=s.steps, description=description) as bar:

@@ -54,3 +54,12 @@ def more_register_labelers() -> list[type]:
     """Labeler classes (subclasses of :class:`~more_framework.plugin_api.interfaces.Labeler`).
 
     A labeler assigns each episode (demonstration or rollout) a mode or leaves it unlabeled."""
+
+
+@hookspec
+def more_register_methods() -> list[type]:
+    """Edit-method classes (subclasses of :class:`~more_framework.plugin_api.interfaces.EditMethod`).
+
+    A method takes the resolved task, the base policy and the labeled editing data and returns, per desired set
+    S, either an *edited* policy (new weights, the base policy's inference path) or a *steered* policy (a
+    wrapper that changes inference). ``more`` (MoRE) is the default; the baselines register the same way."""

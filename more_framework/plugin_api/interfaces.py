@@ -123,3 +123,45 @@ class Labeler(ABC):
     @abstractmethod
     def label(self, episodes: Sequence[Episode], task: Task) -> list[str | None]:
         """One mode name (one of ``task.modes``) or ``None`` per episode."""
+
+
+class EditMethod(ABC):
+    """A way of changing a policy's behaviour mode from labeled editing data.
+
+    The engine calls :meth:`prepare` once per training seed (target-independent work: MoRE's classifier,
+    DynaGuide's dynamics model) and then :meth:`apply` once per desired set S."""
+
+    name: ClassVar[str]
+    #: ``"edited"``: weights change, inference path unchanged; ``"steered"``: inference itself changes
+    kind: ClassVar[str] = "edited"
+    #: backbones it works with; empty means any backbone
+    supported_backbones: ClassVar[tuple[str, ...]] = ()
+
+    def prepare(self, ctx: "MethodContext", seed: int) -> dict:
+        """Target-independent work for one training seed; returns information for the report."""
+        return {}
+
+    @abstractmethod
+    def apply(self, ctx: "MethodContext", target: tuple[str, ...], seed: int) -> "MethodOutput":
+        """The policy for desired set ``target``."""
+
+
+class MethodContext:
+    """What a method may use: the resolved spec and plugins, the base policy and the labeled editing data."""
+
+    def __init__(self, resolved, base: Policy, data, spec_dict: dict):
+        self.resolved = resolved
+        self.spec = resolved.spec
+        self.task: Task = resolved.task
+        self.backbone: Backbone = resolved.backbone
+        self.extractor: FeatureExtractor = resolved.extractor
+        self.base = base
+        self.data = data
+        self.spec_dict = spec_dict
+
+
+class MethodOutput:
+    def __init__(self, policy: Policy, info: dict | None = None, wall_s: float = 0.0):
+        self.policy = policy
+        self.info = info or {}
+        self.wall_s = wall_s

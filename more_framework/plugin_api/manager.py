@@ -8,7 +8,7 @@ from functools import lru_cache
 import pluggy
 
 from . import hookspecs
-from .interfaces import Backbone, FeatureExtractor, Labeler, Task
+from .interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Task
 
 #: plugin kind -> (hook name, interface the registered classes must implement)
 KINDS: dict[str, tuple[str, type]] = {
@@ -16,6 +16,7 @@ KINDS: dict[str, tuple[str, type]] = {
     "backbone": ("more_register_backbones", Backbone),
     "feature_extractor": ("more_register_feature_extractors", FeatureExtractor),
     "labeler": ("more_register_labelers", Labeler),
+    "method": ("more_register_methods", EditMethod),
 }
 
 

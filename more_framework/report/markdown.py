@@ -19,7 +19,7 @@ def write_markdown(report: dict, path: Path) -> Path:
         f"- base policy: `{r['base']['checkpoint']}` ({r['backbone']})",
         f"- editing data: {r['editing_data']['source']}, episodes {r['editing_data']['episodes']} "
         f"(train {r['editing_data']['train_episodes']}, held-out {r['editing_data']['val_episodes']})",
-        f"- labeler: `{r['labeler']}`; features: `{r['features']}`",
+        f"- method: `{r['method']}` ({r['method_kind']}); labeler: `{r['labeler']}`; features: `{r['features']}`",
         f"- edit: gamma={r['settings']['edit']['gamma']}, tau={r['settings']['edit']['tau']}, "
         f"steps={r['settings']['edit']['steps']}, lr={r['settings']['edit']['lr']}, "
         f"retain={r['settings']['edit']['retain']}, redirect={r['settings']['edit']['redirect']}",
@@ -41,7 +41,7 @@ def write_markdown(report: dict, path: Path) -> Path:
           "| policy | SR avg / max | TCR avg / max |", "|---|---|---|",
           f"| original | {_pct(s['base']['sr']['avg'])} / {_pct(s['base']['sr']['max'])} | "
           f"{_pct(s['base']['tcr']['avg'])} / {_pct(s['base']['tcr']['max'])} |",
-          f"| MoRE | {_pct(s['edited']['sr']['avg'])} / {_pct(s['edited']['sr']['max'])} | "
+          f"| {r['method']} | {_pct(s['edited']['sr']['avg'])} / {_pct(s['edited']['sr']['max'])} | "
           f"{_pct(s['edited']['tcr']['avg'])} / {_pct(s['edited']['tcr']['max'])} |", ""]
     lat = r.get("latency")
     if lat:
@@ -49,14 +49,18 @@ def write_markdown(report: dict, path: Path) -> Path:
               f"One `predict_action_chunk` call (batch 1), median of {lat['repeats']} interleaved calls: base "
               f"{lat['base_ms']:.2f} ms, edited {lat['edited_ms']:.2f} ms, ratio **{lat['ratio']:.3f}** "
               "(the edited checkpoint has the base policy's modules and inference path).", ""]
-    L += ["## Classifier and edit", "", "| training seed | classifier held-out acc | target | best edit step | "
-          "held-out loss | edit wall s |", "|---|---|---|---|---|---|"]
-    for t in r["targets"]:
-        for ps in t["edited"]["per_seed"]:
-            c = r["classifier"][str(ps["training_seed"])]
-            L.append(f"| {ps['training_seed']} | {100 * c['val_accuracy']:.1f}% | {t['label']} | "
-                     f"{ps['edit']['best_step']} | {ps['edit']['best_val_loss']:.4f} | {ps['edit']['wall_s']:.0f} |")
-    L += [""]
+    if r.get("method") == "more":
+        L += ["## Classifier and edit", "", "| training seed | classifier held-out acc | target | best edit step | "
+              "held-out loss | edit wall s |", "|---|---|---|---|---|---|"]
+        for t in r["targets"]:
+            for ps in t["edited"]["per_seed"]:
+                c = r["prepare"][str(ps["training_seed"])]["classifier"]
+                L.append(f"| {ps['training_seed']} | {100 * c['val_accuracy']:.1f}% | {t['label']} | "
+                         f"{ps['edit']['best_step']} | {ps['edit']['best_val_loss']:.4f} | "
+                         f"{ps['edit']['wall_s']:.0f} |")
+        L += [""]
+    else:
+        L += [f"Method `{r['method']}` ({r['method_kind']}).", ""]
     art = r.get("artifacts", {})
     if art.get("plot"):
         L += ["## Rollouts", "", f"![rollouts]({Path(art['plot']).name})", ""]

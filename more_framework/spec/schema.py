@@ -96,7 +96,7 @@ class PublishSection(_Strict):
     enabled: bool = True
     zoo: str | None = Field(default=None, description="zoo root to publish to; the spec's zoo if omitted")
     name: str = Field(default="{task}/{backbone}-more-{target}",
-                      description="entry name; {task}, {backbone}, {target}, {name} are filled in")
+                      description="entry name; {task}, {backbone}, {target}, {name}, {method} are filled in")
 
 
 class TargetCombos(_Strict):
@@ -114,6 +114,8 @@ class EditSpec(_Strict):
     policy: PolicySection
     features: PluginRef
     labeler: PluginRef
+    method: PluginRef = Field(default_factory=lambda: PluginRef(name="more"),
+                              description="edit method plugin; MoRE by default")
     data: DemoData | RolloutData = Field(discriminator="source")
     targets: list[list[str] | str] | TargetCombos = Field(
         description="desired sets S: [[left], [right]], shorthand [left, right], or {size: k}")

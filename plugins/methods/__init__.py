@@ -1,0 +1,1 @@
+"""Built-in edit methods: MoRE (default) and the paper's baselines."""
