@@ -85,6 +85,46 @@ def _print_summary(report: dict) -> None:
 
 
 @app.command()
+def compare(
+    spec: str = typer.Argument(..., help="edit spec (YAML): task, base policy, data, targets, evaluation"),
+    overrides: Optional[list[str]] = typer.Argument(None, help="key.path=value overrides"),
+    methods: str = typer.Option("more,cpl,dynaguide", help="comma-separated method plugins"),
+    publish: bool = typer.Option(False, help="publish edited policies to the zoo"),
+    option: Optional[list[str]] = typer.Option(None, "--option", "-o",
+                                               help="METHOD.KEY=VALUE method option, repeatable (YAML values)"),
+):
+    """Run several edit methods on the same data and seeds; one table (SR/TCR, latency, edit time) + plot."""
+    import yaml
+
+    from .compare import compare_methods
+    from .spec.loader import load_spec
+
+    try:
+        opts: dict[str, dict] = {}
+        for item in option or []:
+            key, eq, value = item.partition("=")
+            m, dot, k = key.partition(".")
+            if not (eq and dot and m and k):
+                raise ValueError(f"--option takes METHOD.KEY=VALUE, got {item!r}")
+            opts.setdefault(m, {})[k] = yaml.safe_load(value)
+        s = load_spec(Path(spec), list(overrides or []))
+        rep = compare_methods(s, [m.strip() for m in methods.split(",") if m.strip()], source=spec,
+                              method_options=opts, publish=publish)
+    except _errors() as e:
+        _fail(e)
+    t = Table(title=f"{rep['name']}: method comparison")
+    for c in ("method", "kind", "SR avg/max", "TCR avg/max", "latency vs base", "edit s/target"):
+        t.add_column(c)
+    for r in rep["rows"]:
+        t.add_row(r["method"], r["kind"], f"{r['sr']['avg']:.1f} / {r['sr']['max']:.1f}",
+                  f"{r['tcr']['avg']:.1f} / {r['tcr']['max']:.1f}",
+                  "-" if r["latency_ratio"] is None else f"{r['latency_ratio']:.2f}x", f"{r['edit_s_per_target']:.0f}")
+    console.print(t)
+    print(f"COMPARE_MD={rep['paths']['markdown']}")
+    print(f"COMPARE_JSON={rep['paths']['json']}")
+
+
+@app.command()
 def train(
     spec: str = typer.Argument(..., help="training spec (YAML)"),
     overrides: Optional[list[str]] = typer.Argument(None, help="key.path=value overrides"),

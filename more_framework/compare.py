@@ -1,0 +1,106 @@
+"""``more compare``: several edit methods on the same base policy, editing data and evaluation seeds, in one table
+of the paper's Table 1 form (SR / TCR Avg / Max), with inference latency relative to the base and edit wall time."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from .engine import MethodRun, prepare, run_method  # noqa: E402
+from .progress import console  # noqa: E402
+from .report.plots import plot_rollouts  # noqa: E402
+from .resolve import create_method  # noqa: E402
+from .plugin_api.manager import default_registry  # noqa: E402
+from .spec.schema import EditSpec, target_label  # noqa: E402
+
+
+def _fmt(d: dict) -> str:
+    return f"{d['avg']:.1f} / {d['max']:.1f}"
+
+
+def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
+                    method_options: dict[str, dict] | None = None, publish: bool = False) -> dict:
+    t0 = time.time()
+    p = prepare(spec, source)
+    reg = default_registry()
+    runs: list[MethodRun] = []
+    for name in methods:
+        opts = dict(spec.method.options) if name == spec.method.name else {}
+        opts.update((method_options or {}).get(name, {}))
+        m = create_method(reg, p.resolved.backbone.name, name, opts, source, field="--methods")
+        console.print(f"[bold]method {name}[/bold] ({m.kind})")
+        runs.append(run_method(p, m, publish=publish))
+    out = p.out / "compare"
+    out.mkdir(parents=True, exist_ok=True)
+    base_sr = {"avg": runs[0].summary["base"]["sr"]["avg"], "max": runs[0].summary["base"]["sr"]["max"]} \
+        if runs else None
+    rows = [{"method": "original policy", "kind": "-", "sr": runs[0].summary["base"]["sr"],
+             "tcr": runs[0].summary["base"]["tcr"], "latency_ratio": 1.0, "edit_s_per_target": 0.0,
+             "per_target": {t["label"]: {"sr": t["base"]["sr"], "tcr": t["base"]["tcr"], "n": t["base"]["n"]}
+                            for t in runs[0].targets}}] if runs else []
+    for r in runs:
+        rows.append({"method": r.name, "kind": r.kind, "sr": r.summary["edited"]["sr"],
+                     "tcr": r.summary["edited"]["tcr"], "latency_ratio": r.latency["ratio"] if r.latency else None,
+                     "latency_ms": r.latency["edited_ms"] if r.latency else None,
+                     "edit_s_per_target": r.timing["edit_s_per_target"],
+                     "per_target": {t["label"]: {"sr": t["edited"]["sr"], "tcr": t["edited"]["tcr"],
+                                                 "n": t["edited"]["n"]} for t in r.targets}})
+    report = {"name": spec.name, "task": p.resolved.task.name, "backbone": p.resolved.backbone.name,
+              "targets": [target_label(t) for t in spec.target_sets()], "eval_seeds": spec.eval.seeds,
+              "training_seeds": list(spec.eval.training_seeds), "rows": rows, "base_sr": base_sr,
+              "base_latency_ms": runs[0].latency["base_ms"] if runs and runs[0].latency else None,
+              "wall_s": time.time() - t0, "editing_data": p.data.summary}
+    (out / "compare.json").write_text(json.dumps(report, indent=2, default=float))
+    _markdown(report, out / "compare.md")
+    _bar_plot(report, out / "compare.png")
+    panels = [("original policy", p.base_eps, p.base_modes)]
+    first = spec.target_sets()[0]
+    panels += [(f"{r.name} -> {target_label(first)}", *r.edited_eps[first]) for r in runs]
+    plot_rollouts(p.resolved.task, panels, list(spec.modes), out / "rollouts.png")
+    report["paths"] = {"json": str(out / "compare.json"), "markdown": str(out / "compare.md"),
+                       "plot": str(out / "compare.png"), "rollouts": str(out / "rollouts.png")}
+    return report
+
+
+def _markdown(rep: dict, path: Path) -> None:
+    L = [f"# Method comparison `{rep['name']}`", "",
+         f"Task `{rep['task']}`, backbone `{rep['backbone']}`, targets {', '.join(rep['targets'])}; "
+         f"{rep['eval_seeds']} held-out initial states per target, training seeds {rep['training_seeds']}.", "",
+         "| method | kind | SR Avg / Max | TCR Avg / Max | latency vs base | edit s / target | per target SR/TCR |",
+         "|---|---|---|---|---|---|---|"]
+    for r in rep["rows"]:
+        lat = "-" if r["latency_ratio"] is None else f"{r['latency_ratio']:.2f}x"
+        per = ", ".join(f"{k} {v['sr']:.1f}/{v['tcr']:.1f}" for k, v in r["per_target"].items())
+        L.append(f"| {r['method']} | {r['kind']} | {_fmt(r['sr'])} | {_fmt(r['tcr'])} | {lat} | "
+                 f"{r['edit_s_per_target']:.0f} | {per} |")
+    L += ["", "`edited`: new weights, the base policy's inference path; `steered`: inference itself changes.",
+          f"Base latency {rep['base_latency_ms']:.2f} ms per action chunk (batch 1)." if rep["base_latency_ms"] else "",
+          "", "![comparison](compare.png)", "", "![rollouts](rollouts.png)", ""]
+    path.write_text("\n".join(L))
+
+
+def _bar_plot(rep: dict, path: Path) -> None:
+    rows = rep["rows"]
+    names = [r["method"] for r in rows]
+    x = range(len(rows))
+    fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2, 3.4))
+    w = 0.38
+    ax.bar([i - w / 2 for i in x], [r["sr"]["avg"] for r in rows], w, label="SR (avg over targets)")
+    ax.bar([i + w / 2 for i in x], [r["tcr"]["avg"] for r in rows], w, label="TCR (avg over targets)")
+    for i, r in zip(x, rows):
+        if r["latency_ratio"] is not None:
+            ax.text(i, 103, f"{r['latency_ratio']:.2f}x", ha="center", fontsize=8)
+    ax.set_xticks(list(x), names, fontsize=8)
+    ax.set_ylim(0, 112)
+    ax.set_ylabel("%")
+    ax.set_title(f"{rep['name']}: SR / TCR, latency vs base above the bars", fontsize=9)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,151 @@
+"""The ``cpl`` baseline: Contrastive Preference Learning (Hejna et al., 2024) as a post-hoc edit.
+
+Preference pairs are (desired-mode segment, undesired-mode segment) with the desired one preferred. CPL scores a
+segment by ``alpha * sum_t log pi(a_t | s_t)`` and minimises ``-log sigmoid(score+ - lambda * score-)``; lambda < 1 is
+the authors' conservative bias, and an optional BC term on the preferred data keeps the policy near the data.
+
+A diffusion policy has no tractable log-likelihood, so ``log pi`` is replaced by the Diffusion-DPO surrogate: the
+negative denoising error of the policy *relative to the frozen original policy*, both evaluated at the same
+diffusion step and noise (``-(||eps - eps_theta||^2 - ||eps - eps_ref||^2)``, summed over the chunk). Sharing the
+draws is backbone-agnostic: the same generator state is replayed for the policy and the reference, so any backbone
+whose ``bc_loss`` is a per-sample denoising / flow-matching error works.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import torch
+import torch.nn.functional as F
+
+from more_framework.data.windows import Windows
+from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
+from more_framework.progress import progress_bar
+
+
+def cpl_loss(score_pos: torch.Tensor, score_neg: torch.Tensor, bias: float = 1.0) -> torch.Tensor:
+    """Per-pair CPL loss ``-log( e^{s+} / (e^{s+} + e^{lambda s-}) ) = softplus(-(s+ - lambda s-))``."""
+    return F.softplus(-(score_pos - bias * score_neg))
+
+
+def _replay(gen_state: torch.Tensor) -> torch.Generator:
+    g = torch.Generator()
+    g.set_state(gen_state)
+    return g
+
+
+def relative_log_likelihood(policy, reference, batch: dict, generator: torch.Generator) -> torch.Tensor:
+    """Per-window surrogate ``log pi_theta - log pi_ref`` (up to scale): the reference's denoising error minus the
+    policy's, both at the same diffusion step and noise (the generator's draws are replayed for both)."""
+    state = generator.get_state()
+    g = _replay(state)
+    err = policy.bc_loss(batch, generator=g)
+    with torch.no_grad():
+        err_ref = reference.bc_loss(batch, generator=_replay(state))
+    generator.set_state(g.get_state())  # the caller's generator moves on past the shared draws
+    n_elem = batch["action"][0].numel()
+    return -(err - err_ref) * n_elem  # bc_loss is a mean over the chunk; the surrogate sums over it
+
+
+def sample_segments(w: Windows, n: int, length: int, gen: torch.Generator) -> torch.Tensor:
+    """Indices ``(n, length)`` of consecutive windows of one episode each (episodes shorter than ``length``
+    contribute their whole length, padded by repeating the last window)."""
+    eps = torch.unique(w.episode)
+    pick = eps[torch.randint(0, len(eps), (n,), generator=gen)]
+    out = torch.empty(n, length, dtype=torch.long)
+    for i, e in enumerate(pick):
+        idx = torch.nonzero(w.episode == e).squeeze(1)
+        start = int(torch.randint(0, max(1, len(idx) - length + 1), (1,), generator=gen))
+        seg = idx[start:start + length]
+        if len(seg) < length:
+            seg = torch.cat([seg, seg[-1:].repeat(length - len(seg))])
+        out[i] = seg
+    return out
+
+
+class CPLMethod(EditMethod):
+    """Contrastive Preference Learning on desired-vs-undesired segments (Diffusion-DPO likelihood surrogate)."""
+
+    name = "cpl"
+    kind = "edited"
+
+    def __init__(self, steps: int | None = None, lr: float | None = None, pairs: int = 16, segment_length: int = 8,
+                 alpha: float = 1.0, bias: float = 0.5, bc_coeff: float = 0.0, weight_decay: float = 0.0,
+                 val_every: int = 25, val_pairs: int = 64):
+        if not 0 < bias <= 1:
+            raise ValueError(f"bias (lambda) must be in (0, 1], got {bias}")
+        self.steps, self.lr, self.pairs, self.segment_length = steps, lr, pairs, segment_length
+        self.alpha, self.bias, self.bc_coeff, self.weight_decay = alpha, bias, bc_coeff, weight_decay
+        self.val_every, self.val_pairs = val_every, val_pairs
+
+    def _loss(self, policy, ref, pos: dict, neg: dict, gen: torch.Generator, n: int):
+        """CPL loss of ``n`` pairs; each pair's two segments share their diffusion steps and noise."""
+        L = self.segment_length
+        state = gen.get_state()
+        lp_pos = relative_log_likelihood(policy, ref, pos, _replay(state)).view(n, L)
+        g = _replay(state)
+        lp_neg = relative_log_likelihood(policy, ref, neg, g).view(n, L)
+        gen.set_state(g.get_state())
+        s_pos, s_neg = self.alpha * lp_pos.sum(1), self.alpha * lp_neg.sum(1)
+        loss = cpl_loss(s_pos, s_neg, self.bias).mean()
+        acc = float((s_pos > s_neg).float().mean())
+        if self.bc_coeff > 0:
+            loss = loss + self.bc_coeff * policy.bc_loss(pos, generator=gen).mean()
+        return loss, acc
+
+    def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
+        steps = self.steps or ctx.spec.edit.steps
+        lr = self.lr or ctx.spec.edit.lr
+        des_tr, und_tr = ctx.data.split_by_target(target, "train")
+        des_va, und_va = ctx.data.split_by_target(target, "val")
+        if not len(des_tr) or not len(und_tr):
+            raise ValueError(f"cpl needs both desired and undesired episodes for target {target}")
+        ref = ctx.base
+        ref.eval()
+        policy = copy.deepcopy(ctx.base)
+        policy.train()
+        editable = {id(p) for p in policy.editable_parameters()}
+        for p in policy.parameters():
+            p.requires_grad_(id(p) in editable)
+        opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr,
+                                weight_decay=self.weight_decay)
+        gen = torch.Generator().manual_seed(seed)
+        vgen = torch.Generator().manual_seed(20_000 + seed)
+        vpos = des_va.batch(sample_segments(des_va, self.val_pairs, self.segment_length, vgen).flatten())
+        vneg = und_va.batch(sample_segments(und_va, self.val_pairs, self.segment_length, vgen).flatten())
+
+        def held_out():
+            policy.eval()
+            with torch.no_grad():
+                loss, acc = self._loss(policy, ref, vpos, vneg, torch.Generator().manual_seed(30_000 + seed),
+                                       self.val_pairs)
+            policy.train()
+            return float(loss), acc
+
+        t0 = time.time()
+        v, a = held_out()
+        history = [{"step": 0, "val_loss": v, "val_accuracy": a}]
+        best = (float("inf"), 0, None)
+        with progress_bar(total=steps, description=f"CPL -> {'+'.join(target)} (seed {seed})") as bar:
+            for step in range(1, steps + 1):
+                pos = des_tr.batch(sample_segments(des_tr, self.pairs, self.segment_length, gen).flatten())
+                neg = und_tr.batch(sample_segments(und_tr, self.pairs, self.segment_length, gen).flatten())
+                loss, acc = self._loss(policy, ref, pos, neg, gen, self.pairs)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                bar.advance(1)
+                if step % self.val_every == 0 or step == steps:
+                    v, a = held_out()
+                    history.append({"step": step, "loss": float(loss.detach()), "accuracy": acc, "val_loss": v,
+                                    "val_accuracy": a})
+                    if v < best[0]:
+                        best = (v, step, copy.deepcopy(policy.state_dict()))
+        policy.load_state_dict(best[2])
+        for p in policy.parameters():
+            p.requires_grad_(True)
+        policy.eval()
+        return MethodOutput(policy, {"best_step": best[1], "best_val_loss": best[0], "history": history,
+                                     "alpha": self.alpha, "bias": self.bias, "bc_coeff": self.bc_coeff},
+                            time.time() - t0)
