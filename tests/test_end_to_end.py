@@ -109,3 +109,30 @@ def test_fetch_exports_a_deployable_policy(workspace, tmp_path):
     pol = DiffusionPolicyBackbone().load(out)
     a = pol.predict_action_chunk({"state": torch.full((1, 2, 5), 250.0)}, generator=torch.Generator().manual_seed(0))
     assert a.shape == (1, 8, 2)
+
+
+def test_compare_methods_end_to_end(workspace):
+    from more_framework.compare import compare_methods
+
+    ws, _ = workspace
+    spec = load_spec(ROOT / "specs/push_t.yaml", [
+        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+        "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4",
+        "edit.val_every=2", "eval.seeds=3", "eval.latency_repeats=3", "task.options.max_episode_steps=16",
+        f"output_dir={ws / 'cmp'}"])
+    rep = compare_methods(spec, ["more", "cpl", "dynaguide", "filtered_retrain"], method_options={
+        "cpl": {"val_every": 2, "pairs": 4}, "dynaguide": {"train_steps": 50, "iterations": 2},
+        "filtered_retrain": {"steps": 10}})
+    rows = {r["method"]: r for r in rep["rows"]}
+    assert list(rows) == ["original policy", "more", "cpl", "dynaguide", "filtered_retrain"]
+    assert rows["dynaguide"]["kind"] == "steered" and rows["more"]["kind"] == "edited"
+    for name in ("more", "cpl", "dynaguide", "filtered_retrain"):
+        assert rows[name]["per_target"]["left"]["n"] == 3
+        assert 0 <= rows[name]["sr"]["avg"] <= rows[name]["tcr"]["avg"] <= 100
+    # guided sampling runs the denoiser several times per step: clearly slower than the base policy
+    assert rows["dynaguide"]["latency_ratio"] > 1.5
+    for k in ("json", "markdown", "plot", "rollouts"):
+        assert Path(rep["paths"][k]).stat().st_size > 0
+    assert "| dynaguide | steered |" in Path(rep["paths"]["markdown"]).read_text()
+    # compare does not publish by default
+    assert not list((ws / "zoo" / "push_t").glob("dp-more-left/v2"))

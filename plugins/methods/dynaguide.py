@@ -9,6 +9,8 @@
 * Sampling: at every DDIM step the noise prediction is shifted by ``-sqrt(1 - abar_t) * scale * grad_a G``
   (classifier guidance); the step is repeated ``iterations`` times, re-noising the result back to the step's noise
   level in between (the stochastic self-recurrence the authors use), so guidance acts several times per step.
+  The DDIM update uses the noise implied by the clipped x0 (``use_clipped_model_output``): with the plain update,
+  strong guidance saturates the clip and the step's direction term pushes the sample the other way.
 
 The result is a *steered* policy: a wrapper whose ``predict_action_chunk`` runs this guided sampler, so it costs
 several times the base policy's inference (the paper measures 8.47x on Push-Wall); it is not published to the zoo.
@@ -94,7 +96,7 @@ class DynaGuidePolicy(Policy):
             for k in range(self.iterations):
                 eps = b.model(x, t, cond)
                 eps = eps - (1 - abar[t]).sqrt() * self.scale * self.guidance_grad(cond, x)
-                x_prev = sched.step(eps, t, x, generator=generator).prev_sample
+                x_prev = sched.step(eps, t, x, generator=generator, use_clipped_model_output=True).prev_sample
                 if k + 1 < self.iterations:
                     # re-noise from the previous level back to t (self-recurrence), then guide again
                     a_prev = abar[t_prev] if t_prev is not None else torch.tensor(1.0)

@@ -1,0 +1,86 @@
+"""The baselines: CPL's loss (with the conservative bias) and surrogate, DynaGuide's guidance on a tiny problem."""
+
+import copy
+import math
+
+import pytest
+import torch
+
+from more_plugins.methods.cpl import cpl_loss, relative_log_likelihood
+from more_plugins.methods.dynaguide import DynaGuidePolicy, DynamicsModel, guidance_metric
+
+from test_more_synthetic import H, make_windows, train_bimodal_policy, up_fraction
+
+
+def test_cpl_loss_hand_computed_with_bias():
+    sp, sn = torch.tensor([1.5, -0.2]), torch.tensor([0.5, 0.7])
+    for lam in (1.0, 0.5):
+        expected = [-math.log(math.exp(a) / (math.exp(a) + math.exp(lam * b))) for a, b in zip(sp.tolist(),
+                                                                                             sn.tolist())]
+        assert cpl_loss(sp, sn, lam).tolist() == pytest.approx(expected, rel=1e-6)
+    # the conservative bias lambda < 1 weighs the dispreferred segment less
+    assert cpl_loss(torch.tensor(0.0), torch.tensor(2.0), 0.5) < cpl_loss(torch.tensor(0.0), torch.tensor(2.0), 1.0)
+
+
+@pytest.fixture(scope="module")
+def bimodal():
+    return train_bimodal_policy()
+
+
+def test_surrogate_is_relative_to_reference_at_shared_noise(bimodal):
+    w = make_windows(16, 3)
+    b = w.batch(torch.arange(16))
+    g = torch.Generator().manual_seed(0)
+    # identical weights: log pi_theta - log pi_ref is exactly zero (same diffusion step and noise for both)
+    assert torch.all(relative_log_likelihood(bimodal, bimodal, b, g) == 0)
+    other = copy.deepcopy(bimodal)
+    with torch.no_grad():
+        other.model.final_conv[1].bias.add_(0.05)
+    state = torch.Generator().manual_seed(1).get_state()
+    g1 = torch.Generator(); g1.set_state(state)
+    lp = relative_log_likelihood(other, bimodal, b, g1)
+    # by hand: replay the same draws explicitly
+    g2 = torch.Generator(); g2.set_state(state)
+    noise = torch.randn(b["action"].shape, generator=g2)
+    t = torch.randint(0, 100, (16,), generator=g2)
+    e_pol = other.bc_loss(b, timesteps=t, noise=noise)
+    e_ref = bimodal.bc_loss(b, timesteps=t, noise=noise)
+    assert torch.allclose(lp, -(e_pol - e_ref) * H, atol=1e-5)
+    # the caller's generator moved on past the shared draws
+    assert not torch.equal(g1.get_state(), state)
+
+
+def test_guidance_metric_prefers_positive_examples():
+    pos, neg = torch.tensor([[1.0]]), torch.tensor([[-1.0]])
+    m = guidance_metric(torch.tensor([[0.9], [-0.9]]), pos, neg, alpha=0.5)
+    assert m[0] > 0 > m[1]
+
+
+def test_dynaguide_guidance_steers_sampling_toward_the_desired_outcome(bimodal):
+    # dynamics model: predicts the "final state" (+1 after an up chunk, -1 after a down chunk) from noisy actions
+    torch.manual_seed(0)
+    w = make_windows(2048, 4)
+    cond = bimodal.condition(w.obs)
+    x0 = bimodal.action_normalizer.normalize(w.action)
+    y = (1 - 2 * w.mode).float().view(-1, 1)
+    dyn = DynamicsModel(cond.shape[1], x0[0].numel(), 1, hidden=64, layers=2)
+    opt = torch.optim.Adam(dyn.parameters(), 3e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(300):
+        i = torch.randint(0, len(w), (256,), generator=g)
+        t = torch.randint(0, 100, (256,), generator=g)
+        xt = bimodal.noise_scheduler.add_noise(x0[i], torch.randn(x0[i].shape, generator=g), t)
+        loss = ((dyn(cond[i], xt) - y[i]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    dyn.eval()
+    unguided = up_fraction(bimodal)
+    for desired, sign in (("up", 1.0), ("down", -1.0)):
+        steered = DynaGuidePolicy(bimodal, dyn, pos=torch.tensor([[sign]]), neg=torch.tensor([[-sign]]),
+                                  scale=3.0, alpha=0.5, iterations=2)
+        frac = up_fraction(steered)
+        achieved = frac if desired == "up" else 1 - frac
+        assert achieved > max(0.8, (unguided if desired == "up" else 1 - unguided) + 0.2)
+    # guidance changes inference only: the wrapped policy's weights are untouched, and it costs more calls
+    assert steered.editable_parameters() == []
