@@ -33,8 +33,10 @@ class Task(ABC):
         """A ``gymnasium.Env`` whose ``reset(seed=s)`` draws the initial state of seed ``s`` from ``split``
         (``"eval"``: held-out evaluation resets; ``"demo"``: the demonstration distribution).
 
-        Observations are dicts of arrays (the policy's inputs); ``info`` carries ``"is_success"`` and
-        ``"state"`` (the privileged state the geometry rule reads)."""
+        Observations are dicts of numpy arrays (the policy's inputs): vectors, camera images as uint8
+        ``(H, W, 3)``, and a language instruction, if any, under ``"instruction"`` as zero-padded UTF-8 bytes
+        (:mod:`more_framework.data.text`). ``info`` carries ``"is_success"`` and ``"state"`` (the privileged
+        state vector the geometry rule reads)."""
 
     @abstractmethod
     def make_expert(self, mode: str, rng: np.random.Generator) -> Callable[[dict, dict], np.ndarray]:
