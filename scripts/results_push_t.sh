@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Regenerate every Push-T row of docs/results.md (hours on 2 CPU cores), then rewrite the tables.
+# Each command is independent: rerun a single one to refresh one row. Filtered retrains can run in parallel.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+M=.venv/bin/more
+SEEDS="eval.training_seeds=[0,1,2]"
+P="publish.enabled=false"
+$M apply specs/push_t.yaml name=push_t_demos $SEEDS $P
+$M apply specs/push_t_rollouts.yaml name=push_t_rollouts3 $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false $SEEDS $P
+for tau in 0.2 0.7 1.0; do
+  $M apply specs/push_t.yaml name=push_t_tau$tau edit.tau=$tau $SEEDS $P
+done
+$M compare specs/push_t.yaml name=push_t_compare $SEEDS --methods more,cpl,dynaguide
+for m in left right; do
+  $M train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" \
+     publish.name=push_t/dp-filtered-$m publish.enabled=false
+done
+.venv/bin/python scripts/results_table.py
