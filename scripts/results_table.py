@@ -23,6 +23,10 @@ PUSH_T_ROWS = [
      f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
     ("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
      f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}"),
+    ("CPL", "runs/push_t_compare/compare/compare.json", "compare:cpl",
+     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods more,cpl,dynaguide"),
+    ("DynaGuide", "runs/push_t_compare/compare/compare.json", "compare:dynaguide",
+     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods more,cpl,dynaguide"),
     ("Filtered-retrain ref.", ["runs/train/push_t_dp_filtered_left/report.json",
                                "runs/train/push_t_dp_filtered_right/report.json"], "train",
      "more train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_{left,right} keep_modes=[{left,right}] "
@@ -44,6 +48,8 @@ PAPER = {
     "Original policy": "50.0 / 54.0 | 100.0 / 100.0",
     "MoRE (demos 40L + 56R)": "98.3 / 100.0 | 98.7 / 100.0",
     "MoRE (rollouts)": "88.0 / 98.0 | 88.0 / 98.0",
+    "CPL": "90.3 / 96.0 | 94.0 / 100.0",
+    "DynaGuide": "49.7 / 52.7 | 100.0 / 100.0",
     "Filtered-retrain ref.": "100.0 / 100.0 | 100.0 / 100.0",
 }
 
@@ -54,7 +60,15 @@ def _load(path):
 
 
 def _row(kind, src):
-    """-> (per-target {label: (sr, tcr, n)}, note) or None if the report is missing."""
+    """-> per-target {label: (sr, tcr, n)} or None if the report is missing."""
+    if kind.startswith("compare:"):
+        r = _load(src)
+        if r is None:
+            return None
+        row = next((x for x in r["rows"] if x["method"] == kind.split(":", 1)[1]), None)
+        if row is None:
+            return None
+        return {k: (v["sr"], v["tcr"], v["n"]) for k, v in row["per_target"].items()}
     if kind == "train":
         per = {}
         for p in src:
@@ -81,16 +95,32 @@ def _fmt(per):
             cells, "/".join(str(x) for x in n))
 
 
+def _latency(kind, src):
+    """Inference latency of the row's policy relative to the base policy, where measured."""
+    if kind == "base":
+        return "1.00"
+    if isinstance(src, list):
+        return "1.00 (same architecture)"
+    r = _load(src)
+    if r is None:
+        return ""
+    if kind.startswith("compare:"):
+        row = next((x for x in r["rows"] if x["method"] == kind.split(":", 1)[1]), None)
+        return f"{row['latency_ratio']:.2f}" if row and row.get("latency_ratio") else ""
+    lat = r.get("latency")
+    return f"{lat['ratio']:.2f}" if lat else ""
+
+
 def table(rows, paper=None) -> str:
-    head = "| method | SR Avg / Max | TCR Avg / Max | per target SR/TCR | rollouts per target |"
-    sep = "|---|---|---|---|---|"
+    head = "| method | SR Avg / Max | TCR Avg / Max | per target SR/TCR | rollouts per target | latency vs base |"
+    sep = "|---|---|---|---|---|---|"
     if paper:
         head += " paper SR | paper TCR |"
         sep += "---|---|"
     lines = [head, sep]
     for name, src, kind, _ in rows:
         sr, tcr, cells, n = _fmt(_row(kind, src))
-        line = f"| {name} | {sr} | {tcr} | {cells} | {n} |"
+        line = f"| {name} | {sr} | {tcr} | {cells} | {n} | {_latency(kind, src)} |"
         if paper:
             p = paper.get(name, "- | -").split(" | ")
             line += f" {p[0]} | {p[1]} |"
