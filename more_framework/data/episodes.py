@@ -8,14 +8,13 @@ free-form metadata). No pickle anywhere.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from safetensors.numpy import load_file, save_file
+
+from ..atomic import atomic_directory
 
 
 @dataclass
@@ -67,17 +66,9 @@ def save_episodes(episodes: list[Episode], path: str | Path, *, task: str, modes
         ],
         "info": info or {},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
+    with atomic_directory(path) as tmp:
         save_file(arrays, str(tmp / "episodes.safetensors"))
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
 
 

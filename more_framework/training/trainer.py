@@ -8,9 +8,6 @@ loss (``policy.bc_loss``) and the default hyper-parameters (``Backbone.default_t
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +17,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 from safetensors.torch import load_file, save_file
 
+from ..atomic import atomic_directory
 from ..data.windows import Windows
 from ..plugin_api.interfaces import Policy
 from ..progress import console, progress_bar
@@ -63,13 +61,9 @@ def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_st
         "sched": sched.state_dict(),
         "log": log,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".train_state.", dir=path.parent))
-    save_file(tensors, str(tmp / "state.safetensors"))
-    (tmp / "state.json").write_text(json.dumps(meta))
-    if path.exists():
-        shutil.rmtree(path)
-    os.replace(tmp, path)
+    with atomic_directory(path) as tmp:
+        save_file(tensors, str(tmp / "state.safetensors"))
+        (tmp / "state.json").write_text(json.dumps(meta))
 
 
 def _load_state(path: Path, policy, ema: EMAModel, opt, sched):

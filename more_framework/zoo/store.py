@@ -26,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..atomic import atomic_directory
+
 _REF = re.compile(r"^(?P<ns>[A-Za-z0-9_.\-]+)/(?P<name>[A-Za-z0-9_.+\-]+)(@(?P<ver>\d+))?$")
 MANIFEST = "MANIFEST.json"
 PROVENANCE = "provenance.json"
@@ -174,17 +176,9 @@ class ZooStore:
         dest = Path(dest)
         if dest.exists() and any(dest.iterdir()):
             raise ZooError(f"{dest} exists and is not empty")
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
-        try:
+        with atomic_directory(dest) as tmp:
             for f in entry.path.iterdir():
                 if f.is_file():
                     shutil.copy2(f, tmp / f.name)
             self.verify(ZooEntry(entry.ref, tmp, entry.version))
-            if dest.exists():
-                dest.rmdir()
-            os.replace(tmp, dest)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return dest
