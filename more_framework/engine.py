@@ -80,12 +80,18 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
                   f"{data.summary['val_windows']} held-out windows")
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
+    # the base policy is evaluated once per training seed (that seed also drives the edited policies' sampling
+    # noise), and its rows pool those rollouts
     t = time.time()
-    base_eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=spec.seed,
-                              description="eval: base policy")
+    all_eps, all_modes = [], []
+    for ts in spec.eval.training_seeds:
+        eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
+                             description=f"eval: base policy (sampling seed {ts})")
+        all_eps += eps
+        all_modes += [r.task.geometry_mode(e) for e in eps]
     timing["eval_base_s"] = time.time() - t
-    base_modes = [r.task.geometry_mode(e) for e in base_eps]
-    base_rows = {t_: rollout_summary([e.success for e in base_eps], base_modes, t_) for t_ in spec.target_sets()}
+    base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
+    base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing)
 
 
@@ -137,7 +143,7 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodR
             out = method.apply(ctx, target, ts)
             edit_times.append(out.wall_s)
             t = time.time()
-            eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=spec.seed,
+            eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=ts,
                                  description=f"eval: {method.name} -> {target_label(target)} (seed {ts})")
             eval_times.append(time.time() - t)
             modes = [r.task.geometry_mode(e) for e in eps]
