@@ -69,7 +69,7 @@ def resolve_checkpoint(zoo: ZooStore, ref: str, field: str, source: str) -> tupl
 def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str = "<spec>") -> Resolved:
     registry = registry or default_registry()
     task = _plugin(registry, "task", spec.task.name, spec.task.options, "task.name", source)
-    backbone = _plugin(registry, "backbone", spec.policy.backbone, {}, "policy.backbone", source)
+    backbone = _plugin(registry, "backbone", spec.policy.backbone, spec.policy.options, "policy.backbone", source)
     extractor = _plugin(registry, "feature_extractor", spec.features.name, spec.features.options,
                         "features.name", source)
     labeler = _plugin(registry, "labeler", spec.labeler.name, spec.labeler.options, "labeler.name", source)

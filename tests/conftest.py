@@ -1,4 +1,6 @@
 import os
+import os
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest
 import torch

@@ -26,6 +26,8 @@ class PluginRef(_Strict):
 class PolicySection(_Strict):
     backbone: str = Field(min_length=1, description="backbone plugin name")
     checkpoint: str = Field(min_length=1, description="'zoo:<namespace>/<name>[@<version>]' or a directory")
+    options: dict[str, Any] = Field(default_factory=dict,
+                                    description="backbone constructor options (e.g. pi05: tokenizer_path)")
 
 
 class DemoData(_Strict):
