@@ -16,3 +16,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   python -m pip install -q -c constraints/cpu.txt -e ".[test]"
   echo "$want" > "$stamp"
 fi
+# Mesa's software Vulkan driver (lavapipe) for ManiSkill3 rendering, unpacked into .lavapipe/ (no system changes);
+# without it only the rendering tests skip
+bash scripts/setup_lavapipe.sh >/dev/null || echo "lavapipe unavailable: ManiSkill rendering tests will skip" >&2

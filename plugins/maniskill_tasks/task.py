@@ -1,0 +1,86 @@
+"""The ``push_wall`` task plugin: ManiSkill3 Push-Wall, modes left/right round the wall, scripted pusher, the
+geometry mode rule."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from more_framework.data.episodes import Episode
+from more_framework.plugin_api.interfaces import Task
+
+from . import geometry as G
+from .expert import make_push_wall_expert
+
+
+class PushWallTask(Task):
+    """Push-Wall (ManiSkill3, Panda, CPU simulation, state observations). Modes: ``left`` (the cube passes the
+    wall on its -y side) / ``right`` (+y side).
+
+    Options: ``max_episode_steps`` (150), ``render_backend`` (``"auto"``: lavapipe when installed by
+    ``scripts/setup_lavapipe.sh``, else ``"none"``, which simulates the same physics without a renderer),
+    ``robot_init_qpos_noise`` (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert),
+    ``expert_route_y`` (0.15 m: how far beside the wall's centre line the expert's routes pass; the paper's
+    demonstrations cross x = 0 at |y| ~ 0.18-0.25)."""
+
+    name = "push_wall"
+    modes = G.MODES
+    max_episode_steps = 150
+
+    def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.15):
+        from .push_wall_env import RENDER_BACKENDS
+
+        if render_backend not in RENDER_BACKENDS:
+            raise ValueError(f"unknown render_backend {render_backend!r}; expected one of {RENDER_BACKENDS}")
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_backend = render_backend
+        self.robot_init_qpos_noise = float(robot_init_qpos_noise)
+        self.expert_jitter = float(expert_jitter)
+        self.expert_route_y = float(expert_route_y)
+
+    def make_env(self, split: str = "eval", render: bool = False):
+        from .push_wall_env import PushWallBenchmarkEnv, maniskill_available
+
+        if not maniskill_available():
+            raise RuntimeError("the push_wall task needs ManiSkill3: pip install -c constraints/cpu.txt "
+                               "mani-skill==3.0.1")
+        return PushWallBenchmarkEnv(split=split, render_mode="rgb_array" if render else None,
+                                    max_episode_steps=self.max_episode_steps, render_backend=self.render_backend,
+                                    robot_init_qpos_noise=self.robot_init_qpos_noise)
+
+    def make_expert(self, mode: str, rng: np.random.Generator):
+        expert = make_push_wall_expert(mode, rng, jitter=self.expert_jitter, route_y=self.expert_route_y)
+        return lambda obs, info: expert(info["state"])
+
+    def geometry_mode(self, episode: Episode) -> str | None:
+        s = np.asarray(episode.states)
+        return G.mode_of_trajectory(s[:, G.STATE_CUBE_POS][:, :2])
+
+    # ------------------------------------------------------------------------------------------- pictures
+    def draw_scene(self, ax) -> None:
+        """Top view, x (away from the robot) to the right, y up: ``left`` routes run below the wall."""
+        from matplotlib.patches import Circle, Rectangle
+
+        ax.add_patch(Circle(tuple(G.GOAL_CENTER), G.GOAL_RADIUS, color="#b8e6b8", zorder=0))
+        wx, wy = G.WALL_HALF_SIZES[:2]
+        ax.add_patch(Rectangle((G.WALL_CENTER[0] - wx, G.WALL_CENTER[1] - wy), 2 * wx, 2 * wy, color="0.3",
+                               zorder=2))
+        h = G.CUBE_HALF_SIZE
+        ax.add_patch(Rectangle((G.CUBE_START[0] - h, G.CUBE_START[1] - h), 2 * h, 2 * h, fill=False,
+                               ec="0.4", lw=1.0, zorder=1))
+        ax.set_xlim(-0.2, 0.28)
+        ax.set_ylim(-0.3, 0.3)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
+        s = np.asarray(episode.states)
+        ax.plot(s[:, 0], s[:, 1], color=color, alpha=alpha, lw=0.9, ls=linestyle)
+
+    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
+        import rerun as rr
+
+        s = np.asarray(episode.states)
+        rec.log(f"{path}/cube", rr.LineStrips3D([s[:, G.STATE_CUBE_POS]], colors=[color]))
+        rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, G.STATE_TCP_POS]], colors=[color]))
