@@ -18,8 +18,11 @@ def test_eval_reset_is_the_symmetric_reset_up_to_small_perturbations(task):
     obs, info = env.reset(seed=123)
     s = obs["state"]
     assert np.all(np.abs(s[:2] - G.EVAL_AGENT) <= 10 + 1e-3)
-    assert np.all(np.abs(s[2:4] - G.EVAL_BLOCK[:2]) <= 5 + 1e-3)   # observed pose, despite gym-pusht's rotation
-    assert abs(s[4] - G.EVAL_BLOCK[2]) <= 0.05 + 1e-6
+    # the T is observed exactly at the symmetric pose, despite gym-pusht's rotation about the centre of gravity
+    assert np.allclose(s[2:5], G.EVAL_BLOCK, atol=1e-3)
+    wide = task.make_env("eval_wide").reset(seed=123)[0]["state"]
+    assert np.all(np.abs(wide[2:4] - G.EVAL_BLOCK[:2]) <= 5 + 1e-3) and abs(wide[4] - G.EVAL_BLOCK[2]) <= 0.05 + 1e-6
+    assert not np.allclose(wide[2:5], G.EVAL_BLOCK, atol=1e-3)
     obs2, _ = env.reset(seed=123)
     assert np.array_equal(obs2["state"], s)                             # deterministic in the seed
     assert not np.array_equal(env.reset(seed=124)[0]["state"], s)

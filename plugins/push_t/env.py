@@ -4,7 +4,8 @@
 success at coverage > 0.95) and draws the initial state of ``reset(seed=s)`` from a split:
 
 * ``eval``: the symmetric reset (agent (328, 191), T (185, 327, pi/4): the T only needs translating and the agent
-  must go round it) with small seeded perturbations;
+  must go round it); the seed perturbs the agent's start, the T stays at the symmetric pose;
+* ``eval_wide``: a harder variant that also perturbs the T (+-5 px, +-0.05 rad), for robustness checks;
 * ``demo``: the same reset with the wider perturbations of the demonstration set.
 """
 
@@ -18,7 +19,8 @@ from . import geometry as G
 
 # half-widths of the uniform perturbations: agent xy (px), T xy (px), T angle (rad)
 PERTURBATIONS = {
-    "eval": (10.0, 5.0, 0.05),
+    "eval": (10.0, 0.0, 0.0),
+    "eval_wide": (10.0, 5.0, 0.05),
     "demo": (20.0, 10.0, 0.1),
 }
 
