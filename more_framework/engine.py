@@ -74,6 +74,9 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     base = r.load_base()
     timing = {}
     t = time.time()
+    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
+        _generate_dataset(r, spec.data)
+        timing["generate_demos_s"] = time.time() - t
     data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=spec.seed,
                               dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
     timing["editing_data_s"] = time.time() - t
@@ -93,6 +96,17 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
     base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing)
+
+
+def _generate_dataset(r: Resolved, data_spec) -> None:
+    from .data.demos import generate_demos
+    from .data.episodes import save_episodes
+
+    g = data_spec.generate
+    console.print(f"generating the demonstrations {data_spec.dataset} with the {r.task.name} experts: {g.per_mode}")
+    eps, stats = generate_demos(r.task, dict(g.per_mode), seed=g.seed, split=g.split)
+    save_episodes(eps, data_spec.dataset, task=r.task.name, modes=list(r.task.modes),
+                  info={"generator": "scripted expert", "seed": g.seed, "split": g.split, "stats": stats})
 
 
 def _latency(base, policy, data: EditingData, repeats: int) -> dict:

@@ -91,7 +91,7 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
         if kind and kind != backbone.name:
             raise SpecError(source, [f"policy.checkpoint: {entry.ref} is a {kind!r} checkpoint, but "
                                      f"policy.backbone is {backbone.name!r}"])
-    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
+    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir() and spec.data.generate is None:
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "
                                  f"`more demos {task.name} --out {spec.data.dataset}`"])
     return Resolved(spec, task, backbone, extractor, labeler, method, zoo, entry, path)

@@ -91,16 +91,21 @@ def test_tiny_edit_end_to_end(workspace):
 def test_cli_apply_prints_report_paths(workspace):
     ws, _ = workspace
     env = dict(os.environ, MORE_PROGRESS="0")
+    # the editing demonstrations do not exist yet: the spec says how to generate them
     r = subprocess.run([sys.executable, "-m", "more_framework.cli", "apply", str(ROOT / "specs/push_t.yaml"),
-                        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+                        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'generated'}", "data.per_mode=null",
+                        "data.generate={per_mode: {left: 3, right: 3}, seed: 7}",
                         "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1",
                         "edit.steps=2", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
-                        "task.options.max_episode_steps=16", "publish.enabled=false", f"output_dir={ws / 'cli'}"],
+                        "task.options.max_episode_steps=100", "publish.enabled=false", f"output_dir={ws / 'cli'}"],
                        capture_output=True, text=True, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"REPORT_MD={ws / 'cli' / 'report.md'}" in r.stdout
     assert f"REPORT_JSON={ws / 'cli' / 'report.json'}" in r.stdout
     assert not (ws / "cli" / "rollouts.rrd").exists()
+    rep = json.loads((ws / "cli" / "report.json").read_text())
+    assert rep["editing_data"]["episodes"] == {"left": 3, "right": 3}
+    assert (ws / "generated" / "meta.json").exists()
 
 
 def test_fetch_exports_a_deployable_policy(workspace, tmp_path):

@@ -30,11 +30,21 @@ class PolicySection(_Strict):
                                     description="backbone constructor options (e.g. pi05: tokenizer_path)")
 
 
+class GenerateDemos(_Strict):
+    """How to create a missing demonstration dataset with the task's scripted experts (``more demos``)."""
+
+    per_mode: dict[str, Annotated[int, Field(ge=1)]]
+    seed: int = 0
+    split: str = "demo"
+
+
 class DemoData(_Strict):
     """Editing data from demonstrations: a dataset directory written by ``more demos``."""
 
     source: Literal["demos"]
     dataset: str = Field(min_length=1)
+    generate: GenerateDemos | None = Field(
+        default=None, description="if the dataset does not exist, generate it with the task's experts first")
     per_mode: dict[str, Annotated[int, Field(ge=1)]] | None = Field(
         default=None, description="use the first N episodes of each mode (after labeling); all if omitted")
     only_successful: bool = True
