@@ -63,3 +63,41 @@ def test_geometry_labeler_uses_the_task_rule():
     assert GeometryLabeler().label(eps, task) == ["right", "left"]
     eps[0].success = False
     assert GeometryLabeler(require_success=True).label(eps, task) == [None, "left"]
+
+
+def test_learned_labeler_agrees_with_geometry_on_held_out_episodes(tmp_path):
+    from more_framework.data.demos import generate_demos
+    from more_plugins.labelers.learned import LearnedLabeler
+
+    task = PushTTask()
+    annotated, _ = generate_demos(task, {"left": 6, "right": 6}, seed=11)
+    save_episodes(annotated, tmp_path / "annotated", task="push_t", modes=list(task.modes))
+    held_out, _ = generate_demos(task, {"left": 10, "right": 10}, seed=12)
+    for e in held_out:
+        e.annotation = None  # the labeler must not see these labels
+    lab = LearnedLabeler(dataset=str(tmp_path / "annotated"), per_mode=6, threshold=0.8)
+    labels = lab.label(held_out, task)
+    truth = GeometryLabeler().label(held_out, task)
+    labeled = [(a, b) for a, b in zip(labels, truth) if a is not None]
+    assert len(labeled) >= 16
+    assert sum(a == b for a, b in labeled) / len(labeled) >= 0.95
+    assert lab.report["annotated_episodes"] == {"left": 6, "right": 6}
+    assert lab.report["cross_validated_accuracy"] >= 0.8
+    # an unreachable confidence threshold leaves everything unlabeled
+    assert all(m is None for m in LearnedLabeler(dataset=str(tmp_path / "annotated"), per_mode=6,
+                                                 threshold=1.0).label(held_out, task))
+
+
+def test_learned_labeler_keeps_annotations_of_its_training_subset():
+    from more_plugins.labelers.learned import LearnedLabeler
+
+    task = PushTTask()
+    from more_framework.data.demos import generate_demos
+
+    eps, _ = generate_demos(task, {"left": 4, "right": 4}, seed=13)
+    for e in eps[2:4] + eps[6:]:
+        e.annotation = None
+    labels = LearnedLabeler(per_mode=2, threshold=0.5).label(eps, task)
+    assert labels[0] == labels[1] == "left" and labels[4] == labels[5] == "right"
+    with pytest.raises(ValueError, match="no annotated episode"):
+        LearnedLabeler(per_mode=2).label(eps[2:4], task)

@@ -119,4 +119,6 @@ def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, 
         "train_windows": len(train_w),
         "val_windows": len(val_w),
     }
+    if getattr(labeler, "report", None):
+        summary["labeler"] = labeler.report
     return EditingData(episodes, labels, list(modes), train_eps, val_eps, train_w, val_w, summary, fingerprint)

@@ -4,8 +4,9 @@ from more_framework import hookimpl
 
 from .annotation import AnnotationLabeler
 from .geometry import GeometryLabeler
+from .learned import LearnedLabeler
 
 
 @hookimpl
 def more_register_labelers():
-    return [GeometryLabeler, AnnotationLabeler]
+    return [GeometryLabeler, AnnotationLabeler, LearnedLabeler]
