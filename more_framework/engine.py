@@ -17,6 +17,7 @@ from .eval.metrics import avg_max, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
 from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
+from .report.frames import image_keys, save_frames
 from .report.markdown import write_markdown
 from .report.plots import plot_rollouts
 from .report.rerun_log import record_rollouts
@@ -209,10 +210,19 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
     panels += [(f"{method.name} -> {target_label(t_)}", *mr.edited_eps[t_]) for t_ in targets]
     artifacts["plot"] = str(plot_rollouts(r.task, panels, list(spec.modes), out / "rollouts.png",
                                           title=f"{spec.name}: rollouts coloured by geometry mode"))
+    frame_rows = [("original", p.base_eps[0], p.base_modes[0])]
+    frame_rows += [(f"{method.name} -> {target_label(t_)}", mr.edited_eps[t_][0][0], mr.edited_eps[t_][1][0])
+                   for t_ in targets]
+    frames = save_frames(frame_rows, out / "frames.png")
+    if frames:
+        artifacts["frames"] = {"camera frames, first evaluation seed": str(frames)}
     if spec.eval.record_rerun:
         groups = {"base": (p.base_eps, p.base_modes)}
         groups.update({f"{method.name}/{target_label(t_)}": mr.edited_eps[t_] for t_ in targets})
-        artifacts["rerun"] = str(record_rollouts(r.task, groups, list(spec.modes), out / "rollouts.rrd"))
+        cams = {f"{g}/camera_first_seed/{k}": list(eps[0].observations[k])
+                for g, (eps, _) in groups.items() for k in image_keys(eps[0])}
+        artifacts["rerun"] = str(record_rollouts(r.task, groups, list(spec.modes), out / "rollouts.rrd",
+                                                 frames=cams))
     timing = {**p.timing, **mr.timing, "total_s": time.time() - t_start}
     report = {
         "name": spec.name,

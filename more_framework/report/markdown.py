@@ -65,7 +65,7 @@ def write_markdown(report: dict, path: Path) -> Path:
     if art.get("plot"):
         L += ["## Rollouts", "", f"![rollouts]({Path(art['plot']).name})", ""]
     for name, img in art.get("frames", {}).items():
-        L += [f"![{name}]({Path(img).name})"]
+        L += [f"Camera frames ({name}), before and after the edit:", "", f"![{name}]({Path(img).name})", ""]
     if art.get("rerun"):
         L += [f"Rerun recording: `{art['rerun']}` (open with `rerun {Path(art['rerun']).name}`).", ""]
     pub = [t for t in r["targets"] if t.get("zoo_entry")]
