@@ -1,9 +1,10 @@
-"""Push-T speed benchmark: MoRE edit wall time, closed-loop evaluation time, and the inference latency of the
+"""Speed benchmark of a MoRE edit: edit wall time, closed-loop evaluation time, and the inference latency of the
 edited policy relative to the base policy (interleaved calls in one process; must be 1.00 within noise).
 
-    python benchmarks/bench_push_t.py            # writes benchmarks/results/push_t.json and .md
+    python benchmarks/bench_edit.py specs/push_t.yaml left push_t
+    python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover
 
-Uses the shipped base policy and the default spec's settings for the `left` target.
+writes benchmarks/results/<name>.json and <name>.md. Uses the spec's base policy and settings for one target.
 """
 
 from __future__ import annotations
@@ -38,19 +39,27 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def main() -> int:
+def main(argv: list[str]) -> int:
+    if len(argv) != 3:
+        print(__doc__)
+        return 2
+    spec_path, target, name = argv
     os.environ.setdefault("MORE_PROGRESS", "0")
-    spec = load_spec(ROOT / "specs/push_t.yaml", ["targets=[[left]]"])
+    spec = load_spec(ROOT / spec_path, [f"targets=[[{target}]]"])
     r = resolve_spec(spec)
     base = r.load_base()
+    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
+        from more_framework.engine import _generate_dataset
+
+        _generate_dataset(r, spec.data)
     data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=0,
-                              dataset_path=find_path(spec.data.dataset))
+                              dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
 
     t0 = time.perf_counter()
     clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=0)
     t_clf = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = edit_policy(base, r.extractor, clf.classifier, data, ("left",), spec.edit, seed=0)
+    res = edit_policy(base, r.extractor, clf.classifier, data, (target,), spec.edit, seed=0)
     t_edit = time.perf_counter() - t0
 
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
@@ -83,12 +92,13 @@ def main() -> int:
     }
     res_dir = ROOT / "benchmarks" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)
-    (res_dir / "push_t.json").write_text(json.dumps(out, indent=2))
+    out.update(spec=spec_path, target=target)
+    (res_dir / f"{name}.json").write_text(json.dumps(out, indent=2))
     md = [
-        "# Push-T benchmark", "",
+        f"# Benchmark `{name}`: MoRE edit of `{spec_path}` toward `{target}`", "",
         f"Machine: {out['machine']['cpu']}, {out['machine']['torch_threads']} torch threads, torch "
         f"{out['machine']['torch']}. Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
-        f"Command: `python benchmarks/bench_push_t.py` ({out['date']}).", "",
+        f"Command: `python benchmarks/bench_edit.py {spec_path} {target} {name}` ({out['date']}).", "",
         "| quantity | value |", "|---|---|",
         f"| classifier fit (feature caching + training) | {t_clf:.1f} s |",
         f"| MoRE edit, {spec.edit.steps} steps, batch {spec.edit.batch_size} per term | {t_edit:.1f} s "
@@ -101,10 +111,10 @@ def main() -> int:
         "The edited checkpoint has the base policy's modules, buffers and shapes "
         f"({out['edited_parameters_equal_shapes']}); the ratio differs from 1 only by timing noise.", "",
     ]
-    (res_dir / "push_t.md").write_text("\n".join(md))
+    (res_dir / f"{name}.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
