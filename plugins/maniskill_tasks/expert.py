@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import geometry as G
+from . import pillars_geometry as PG
 
 ACTION_SCALE = 0.1  # m of TCP displacement per unit of pd_ee_delta_pos action
 #: the TCP's steady motion per control step is about this share of the commanded displacement (the PD
@@ -66,9 +67,10 @@ class PusherStyle:
     lateral_gain: float = 0.3   # share of the TCP's offset from the push line corrected per step while pushing
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> PusherStyle:
+    def sample(cls, rng: np.random.Generator, aim_ahead: tuple[float, float] = (0.025, 0.035)) -> PusherStyle:
+        """Speed, stand-off and look-ahead drawn uniformly (the look-ahead from the range ``aim_ahead``)."""
         return cls(speed=float(rng.uniform(0.010, 0.014)), standoff=float(rng.uniform(0.052, 0.058)),
-                   aim_ahead=float(rng.uniform(0.025, 0.035)))
+                   aim_ahead=float(rng.uniform(*aim_ahead)))
 
 
 class PolylinePusher:
@@ -234,3 +236,43 @@ def make_push_wall_expert(mode: str, rng: np.random.Generator, jitter: float = 0
     route[-1] = base[-1] + rng.uniform(-jitter / 2, jitter / 2, 2)
     waypoints = np.vstack([G.CUBE_START[None], route])  # the first point becomes the cube's actual start
     return PolylinePusher(waypoints, push_wall_obstacles(), PusherStyle.sample(rng))
+
+
+# --------------------------------------------------------------------------------------------- Push-Pillars
+def push_pillars_route(mode: str, route_y: float | None = None) -> np.ndarray:
+    """The waypoints of ``mode`` after the cube's start: first sideways to the route's y a little behind the
+    pillars (x = -0.13), then straight forward past the pillar line and across the finish line (x = 0.10)."""
+    y = PG.ROUTE_Y[mode] if route_y is None else float(route_y)
+    return np.array([[-0.13, y], [0.10, y]])
+
+
+def push_pillars_obstacles():
+    return tuple(Cylinder2D((float(x), float(y)), PG.PILLAR_RADIUS) for x, y in PG.PILLAR_CENTERS)
+
+
+#: the share of the waypoint jitter applied to the y of the gap routes: the gaps leave the cube only ~0.025 m
+#: on each side
+GAP_JITTER_SHARE = 0.3
+#: the pushers' look-ahead range on Push-Pillars: longer than Push-Wall's, so that the cube settles on the
+#: route's y before it reaches the pillars (with Push-Wall's 0.025-0.035 the cube overshoots the sideways turn
+#: and drifts into the centre pillar in ~1 of 8 left-gap episodes)
+PUSH_PILLARS_AIM_AHEAD = (0.04, 0.05)
+
+
+def make_push_pillars_expert(mode: str, rng: np.random.Generator, jitter: float = 0.01) -> PolylinePusher:
+    """The Push-Pillars expert for ``mode``: the waypoints of :func:`push_pillars_route`, each jittered by up to
+    ``jitter`` in x and in y (the gap routes' y by :data:`GAP_JITTER_SHARE` of it, the same offset for both
+    waypoints so that the cube runs straight through the gap), and a sampled :class:`PusherStyle` (look-ahead
+    from :data:`PUSH_PILLARS_AIM_AHEAD`)."""
+    if mode not in PG.MODES:
+        raise ValueError(f"unknown Push-Pillars mode {mode!r}; expected one of {PG.MODES}")
+    base = push_pillars_route(mode)
+    route = base.copy()
+    route[:, 0] += rng.uniform(-jitter, jitter, size=len(route))
+    if mode in ("LG", "RG"):
+        route[:, 1] += rng.uniform(-1.0, 1.0) * GAP_JITTER_SHARE * jitter
+    else:
+        route[:, 1] += rng.uniform(-jitter, jitter, size=len(route))
+    waypoints = np.vstack([PG.CUBE_START[None], route])  # the first point becomes the cube's actual start
+    style = PusherStyle.sample(rng, aim_ahead=PUSH_PILLARS_AIM_AHEAD)
+    return PolylinePusher(waypoints, push_pillars_obstacles(), style)

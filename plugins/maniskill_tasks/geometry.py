@@ -43,10 +43,16 @@ OBS_DIM = 32
 
 def sample_cube_pose(split: str, rng: np.random.Generator) -> np.ndarray:
     """``(x, y, yaw)`` of the cube for one reset of ``split``."""
-    if split not in PERTURBATIONS:
-        raise ValueError(f"unknown Push-Wall reset split {split!r}; expected one of {sorted(PERTURBATIONS)}")
-    dx, dy, dyaw = PERTURBATIONS[split]
-    return np.array([CUBE_START[0] + rng.uniform(-dx, dx), CUBE_START[1] + rng.uniform(-dy, dy),
+    return perturbed_pose(CUBE_START, PERTURBATIONS, split, rng, "Push-Wall")
+
+
+def perturbed_pose(start, perturbations: dict, split: str, rng: np.random.Generator,
+                   title: str = "") -> np.ndarray:
+    """``(x, y, yaw)``: ``start`` (x, y) plus the uniform perturbation of ``perturbations[split]``."""
+    if split not in perturbations:
+        raise ValueError(f"unknown {title} reset split {split!r}; expected one of {sorted(perturbations)}")
+    dx, dy, dyaw = perturbations[split]
+    return np.array([start[0] + rng.uniform(-dx, dx), start[1] + rng.uniform(-dy, dy),
                      rng.uniform(-dyaw, dyaw)])
 
 

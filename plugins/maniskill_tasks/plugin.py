@@ -3,9 +3,9 @@ ManiSkill: environments are built on first use."""
 
 from more_framework import hookimpl
 
-from .task import PushWallTask
+from .task import PushPillarsTask, PushWallTask
 
 
 @hookimpl
 def more_register_tasks():
-    return [PushWallTask]
+    return [PushWallTask, PushPillarsTask]

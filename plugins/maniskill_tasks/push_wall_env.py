@@ -16,6 +16,9 @@ places the cube explicitly.
 The SAPIEN scenes take ~0.15-0.2 s to build (a first one in a process ~2 s with the imports), so environments
 closed by ``close()`` are kept in a per-process pool and reused by the next ``PushWallBenchmarkEnv`` with the same
 settings; a reused one gives bit-identical episodes (every reset sets the whole scene state).
+
+:mod:`.push_pillars_env` reuses this wrapper for ``MorePushPillars-v1`` (same robot, cube, observations and
+privileged state).
 """
 
 from __future__ import annotations
@@ -71,11 +74,12 @@ def maniskill_available() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("mani_skill", "sapien"))
 
 
-def _make_inner(render_mode, render_backend: str, robot_init_qpos_noise: float, max_episode_steps: int):
+def _make_inner(env_id: str, render_mode, render_backend: str, robot_init_qpos_noise: float,
+                max_episode_steps: int):
     activate_lavapipe()  # before SAPIEN creates a Vulkan instance
-    from . import maniskill_envs  # registers the environments with ManiSkill
+    from . import maniskill_envs  # noqa: F401  (registers the environments with ManiSkill)
 
-    return gym.make(maniskill_envs.PUSH_WALL_ENV_ID, num_envs=1, obs_mode="state_dict",
+    return gym.make(env_id, num_envs=1, obs_mode="state_dict",
                     control_mode="pd_ee_delta_pos", sim_backend="cpu", render_mode=render_mode,
                     render_backend=render_backend, reward_mode="sparse",
                     robot_init_qpos_noise=robot_init_qpos_noise, max_episode_steps=max_episode_steps,
@@ -89,30 +93,44 @@ def _np(x) -> np.ndarray:
 
 
 class PushWallBenchmarkEnv(gym.Env):
-    """Push-Wall for ``more``: dict observations, seeded resets per split, ``is_success`` and ``state`` in info."""
+    """Push-Wall for ``more``: dict observations, seeded resets per split, ``is_success`` and ``state`` in info.
+
+    Subclasses for other scenes with the same robot, cube and observations set :attr:`ENV_ID`, :attr:`TITLE`,
+    :attr:`PERTURBATIONS` and :meth:`sample_cube_pose` (see :mod:`.push_pillars_env`)."""
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    #: the registered ManiSkill environment (:mod:`.maniskill_envs`)
+    ENV_ID: ClassVar[str] = "MorePushWall-v1"
+    TITLE: ClassVar[str] = "Push-Wall"
+    #: the reset splits and their perturbations
+    PERTURBATIONS: ClassVar[dict] = G.PERTURBATIONS
+
+    @staticmethod
+    def sample_cube_pose(split: str, rng: np.random.Generator) -> np.ndarray:
+        return G.sample_cube_pose(split, rng)
 
     def __init__(self, split: str = "eval", render_mode: str | None = None, max_episode_steps: int = 150,
                  render_backend: str = "auto", robot_init_qpos_noise: float = 0.02):
-        if split not in G.PERTURBATIONS:
-            raise ValueError(f"unknown Push-Wall reset split {split!r}; expected one of {sorted(G.PERTURBATIONS)}")
+        if split not in self.PERTURBATIONS:
+            raise ValueError(f"unknown {self.TITLE} reset split {split!r}; expected one of "
+                             f"{sorted(self.PERTURBATIONS)}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unsupported render_mode {render_mode!r}; expected None or 'rgb_array'")
         backend = resolve_render_backend(render_backend)
         if render_mode is not None and backend == "none":
-            raise RuntimeError("rendering Push-Wall needs a Vulkan driver: run `bash scripts/setup_lavapipe.sh` "
+            raise RuntimeError(f"rendering {self.TITLE} needs a Vulkan driver: run `bash scripts/setup_lavapipe.sh` "
                                "(Mesa's software renderer) or use a GPU machine")
         self.split = split
         self.render_mode = render_mode
         self.render_backend = backend
         self.max_episode_steps = int(max_episode_steps)
-        self._key = (render_mode, backend, float(robot_init_qpos_noise), self.max_episode_steps)
+        self._key = (self.ENV_ID, render_mode, backend, float(robot_init_qpos_noise), self.max_episode_steps)
         with _pool_lock:
             idle = _pool.get(self._key, [])
             self._env = idle.pop() if idle else None
         if self._env is None:
-            self._env = _make_inner(render_mode, backend, float(robot_init_qpos_noise), self.max_episode_steps)
+            self._env = _make_inner(self.ENV_ID, render_mode, backend, float(robot_init_qpos_noise),
+                                    self.max_episode_steps)
         self.observation_space = spaces.Dict({
             "state": spaces.Box(-np.inf, np.inf, shape=(G.OBS_DIM,), dtype=np.float32)})
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
@@ -130,7 +148,7 @@ class PushWallBenchmarkEnv(gym.Env):
         options = dict(options or {})
         cube = options.pop("cube_pose", None)
         if cube is None:
-            cube = G.sample_cube_pose(self.split, self.np_random)
+            cube = self.sample_cube_pose(self.split, self.np_random)
         inner_seed = None if seed is None else int(seed) % (2 ** 31)
         raw, info = self._env.reset(seed=inner_seed, options={"cube_pose": [float(v) for v in cube]})
         self._t = 0

@@ -1,5 +1,5 @@
-"""The ``push_wall`` task plugin: ManiSkill3 Push-Wall, modes left/right round the wall, scripted pusher, the
-geometry mode rule."""
+"""The ManiSkill3 task plugins: ``push_wall`` (Push-Wall, modes left/right round the wall) and ``push_pillars``
+(Push-Pillars, four routes past a row of pillars); scripted pushers, the geometry mode rules."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from more_framework.data.episodes import Episode
 from more_framework.plugin_api.interfaces import Task
 
 from . import geometry as G
-from .expert import make_push_wall_expert
+from . import pillars_geometry as PG
+from .expert import make_push_pillars_expert, make_push_wall_expert
 
 
 class PushWallTask(Task):
@@ -84,3 +85,78 @@ class PushWallTask(Task):
         s = np.asarray(episode.states)
         rec.log(f"{path}/cube", rr.LineStrips3D([s[:, G.STATE_CUBE_POS]], colors=[color]))
         rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, G.STATE_TCP_POS]], colors=[color]))
+
+
+class PushPillarsTask(Task):
+    """Push-Pillars (ManiSkill3, Panda, CPU simulation, state observations). Modes, by where the cube's centre
+    first crosses the pillar line x = -0.06 (:data:`.pillars_geometry.MODE_INTERVALS`): ``L`` (outside the
+    -y pillar), ``LG`` (the gap between the -y and the centre pillar), ``RG`` (the other gap), ``R`` (outside
+    the +y pillar).
+
+    Options: ``max_episode_steps`` (150), ``render_backend`` (as for ``push_wall``), ``robot_init_qpos_noise``
+    (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert; the gap routes' y gets 30 % of it)."""
+
+    name = "push_pillars"
+    modes = PG.MODES
+    max_episode_steps = 150
+
+    def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01):
+        from .push_wall_env import RENDER_BACKENDS
+
+        if render_backend not in RENDER_BACKENDS:
+            raise ValueError(f"unknown render_backend {render_backend!r}; expected one of {RENDER_BACKENDS}")
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_backend = render_backend
+        self.robot_init_qpos_noise = float(robot_init_qpos_noise)
+        self.expert_jitter = float(expert_jitter)
+
+    def make_env(self, split: str = "eval", render: bool = False):
+        from .push_pillars_env import PushPillarsBenchmarkEnv, maniskill_available
+
+        if not maniskill_available():
+            raise RuntimeError("the push_pillars task needs ManiSkill3: pip install -c constraints/cpu.txt "
+                               "mani-skill==3.0.1")
+        return PushPillarsBenchmarkEnv(split=split, render_mode="rgb_array" if render else None,
+                                       max_episode_steps=self.max_episode_steps,
+                                       render_backend=self.render_backend,
+                                       robot_init_qpos_noise=self.robot_init_qpos_noise)
+
+    def make_expert(self, mode: str, rng: np.random.Generator):
+        expert = make_push_pillars_expert(mode, rng, jitter=self.expert_jitter)
+        return lambda obs, info: expert(info["state"])
+
+    def geometry_mode(self, episode: Episode) -> str | None:
+        s = np.asarray(episode.states)
+        return PG.mode_of_trajectory(s[:, PG.STATE_CUBE_POS][:, :2])
+
+    # ------------------------------------------------------------------------------------------- pictures
+    def draw_scene(self, ax) -> None:
+        """Top view, x (away from the robot) to the right, y up: ``L`` routes run below the pillars, ``R``
+        routes above them."""
+        from matplotlib.patches import Circle, Rectangle
+
+        ax.axvspan(PG.FINISH_X, 0.14, color="#b8e6b8", zorder=0, lw=0)
+        ax.axvline(PG.FINISH_X, color="#2a9d3c", lw=1.2, zorder=1)
+        ax.axvline(PG.PILLAR_X, color="0.75", lw=0.6, ls=":", zorder=1)
+        for x, y in PG.PILLAR_CENTERS:
+            ax.add_patch(Circle((float(x), float(y)), PG.PILLAR_RADIUS, color="0.3", zorder=2))
+        h = PG.CUBE_HALF_SIZE
+        ax.add_patch(Rectangle((PG.CUBE_START[0] - h, PG.CUBE_START[1] - h), 2 * h, 2 * h, fill=False,
+                               ec="0.4", lw=1.0, zorder=1))
+        ax.set_xlim(-0.24, 0.14)
+        ax.set_ylim(-0.28, 0.28)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
+        s = np.asarray(episode.states)
+        ax.plot(s[:, 0], s[:, 1], color=color, alpha=alpha, lw=0.9, ls=linestyle)
+
+    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
+        import rerun as rr
+
+        s = np.asarray(episode.states)
+        rec.log(f"{path}/cube", rr.LineStrips3D([s[:, PG.STATE_CUBE_POS]], colors=[color]))
+        rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, PG.STATE_TCP_POS]], colors=[color]))
