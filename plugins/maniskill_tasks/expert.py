@@ -212,7 +212,7 @@ def _clip_norm(v: np.ndarray, m: float) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------------ Push-Wall
 #: how far beside the wall's centre line the Push-Wall routes pass (the cube crosses x = 0 about there)
-PUSH_WALL_ROUTE_Y = 0.15
+PUSH_WALL_ROUTE_Y = 0.22
 
 
 def push_wall_route(mode: str, route_y: float = PUSH_WALL_ROUTE_Y) -> np.ndarray:

@@ -20,15 +20,15 @@ class PushWallTask(Task):
     Options: ``max_episode_steps`` (150), ``render_backend`` (``"auto"``: lavapipe when installed by
     ``scripts/setup_lavapipe.sh``, else ``"none"``, which simulates the same physics without a renderer),
     ``robot_init_qpos_noise`` (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert),
-    ``expert_route_y`` (0.15 m: how far beside the wall's centre line the expert's routes pass; the paper's
-    demonstrations cross x = 0 at |y| ~ 0.18-0.25)."""
+    ``expert_route_y`` (0.22 m: how far beside the wall's centre line the expert's routes pass, so that the cube
+    crosses x = 0 at |y| ~ 0.2-0.23, as the paper's demonstrations do at ~0.18-0.25)."""
 
     name = "push_wall"
     modes = G.MODES
     max_episode_steps = 150
 
     def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
-                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.15):
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.22):
         from .push_wall_env import RENDER_BACKENDS
 
         if render_backend not in RENDER_BACKENDS:
