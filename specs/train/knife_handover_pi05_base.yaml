@@ -11,14 +11,14 @@ backbone:
   config:
     image_keys: [image, wrist_image]
     image_size: 64
-    patch_size: 8
+    patch_size: 16
     vision_width: 96
     vision_depth: 3
     vision_heads: 4
     vision_mlp_dim: 192
     freeze_vision: true        # frozen during *editing*; trained from scratch here
     vocab_size: 259            # the built-in byte tokenizer (3 specials + 256 bytes)
-    tokenizer_max_length: 80
+    tokenizer_max_length: 76
     max_state_dim: null        # write exactly the 6 state bins into the prompt
     width: 128
     depth: 4
@@ -39,8 +39,8 @@ dataset: datasets/knife_handover/demos
 labeler:
   name: annotation
 training:
-  steps: 20000
-  batch_size: 64
+  steps: 12000
+  batch_size: 32
   lr: 3.0e-4
   warmup_steps: 500
   checkpoint_every: 500

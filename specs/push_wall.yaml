@@ -1,0 +1,29 @@
+# MoRE on Push-Wall (ManiSkill3) with Diffusion Policy: 2 -> 1, left or right round the wall.
+#   more apply specs/push_wall.yaml
+name: push_wall
+description: Push-Wall, Diffusion Policy, 2 -> 1 (left / right), editing from the 60 demonstrations
+zoo: zoo
+modes: [left, right]
+task:
+  name: push_wall
+policy:
+  backbone: diffusion_policy
+  checkpoint: zoo:push_wall/dp-base
+features:
+  name: dp_action_reconstruction
+labeler:
+  name: annotation
+data:
+  source: demos
+  dataset: datasets/push_wall/demos
+  generate: {per_mode: {left: 30, right: 30}, seed: 0}
+targets: [[left], [right]]
+edit:
+  gamma: 0.002          # the paper's Push-Wall setting
+  tau: 0.5
+  steps: 300
+eval:
+  seeds: 50
+publish:
+  name: "push_wall/dp-more-{target}"
+output_dir: runs/${name}
