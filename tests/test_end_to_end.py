@@ -96,7 +96,7 @@ def test_cli_apply_prints_report_paths(workspace):
                         f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'generated'}", "data.per_mode=null",
                         "data.generate={per_mode: {left: 3, right: 3}, seed: 7}",
                         "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1",
-                        "edit.steps=2", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
+                        "edit.steps=2", "edit.ema=0.9", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
                         "task.options.max_episode_steps=100", "publish.enabled=false", f"output_dir={ws / 'cli'}"],
                        capture_output=True, text=True, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 import torch
+from diffusers.training_utils import EMAModel
 
 from ..data.windows import Windows
 from ..plugin_api.interfaces import FeatureExtractor, Policy
@@ -32,6 +33,7 @@ class EditSettings:
     val_every: int = 25
     retain: bool = True
     redirect: bool = True
+    ema: float | None = None
 
 
 @dataclass
@@ -75,6 +77,8 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
         p.requires_grad_(False)
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=s.lr, weight_decay=s.weight_decay)
+    # optional EMA of the edited weights (as in the backbones' training recipe): checkpoints are the EMA weights
+    ema = EMAModel(params, decay=s.ema) if s.ema else None
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
 
@@ -90,6 +94,15 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
                                        generator=torch.Generator().manual_seed(10_000 + seed))
         policy.train()
         return terms
+
+    def snapshot() -> dict:
+        if ema is None:
+            return copy.deepcopy(policy.state_dict())
+        ema.store(params)
+        ema.copy_to(params)
+        state = copy.deepcopy(policy.state_dict())
+        ema.restore(params)
+        return state
 
     t0 = time.time()
     v = held_out()
@@ -107,16 +120,23 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
             opt.step()
+            if ema is not None:
+                ema.step(params)
             bar.advance(1)
             if step % s.val_every == 0 or step == s.steps:
+                if ema is not None:
+                    ema.store(params)
+                    ema.copy_to(params)
                 v = held_out()
+                if ema is not None:
+                    ema.restore(params)
                 history.append({"step": step, "loss": float(terms.total.detach()), "retain": float(terms.retain.detach()),
                                 "redirect": float(terms.redirect.detach()), "gate": terms.gate_fraction,
                                 "val_loss": float(v.total), "val_retain": float(v.retain),
                                 "val_redirect": float(v.redirect), "val_gate": v.gate_fraction})
                 if float(v.total) < best_loss:
                     best_loss, best_step = float(v.total), step
-                    best_state = copy.deepcopy(policy.state_dict())
+                    best_state = snapshot()
     policy.load_state_dict(best_state)
     for p in policy.parameters():
         p.requires_grad_(True)

@@ -85,6 +85,8 @@ class EditSection(_Strict):
     weight_decay: float = Field(default=0.0, ge=0)
     batch_size: int = Field(default=128, ge=1, description="per loss term")
     val_every: int = Field(default=25, ge=1)
+    ema: float | None = Field(default=None, gt=0, lt=1, description="EMA decay of the edited weights "
+                              "(checkpoints are the EMA weights); none by default")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
 
