@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every Push-T row of docs/results.md (hours on 2 CPU cores), then rewrite the tables.
+# The MoRE row of the comparison is the push_t_demos run (same seeds), so compare runs only the baselines.
+# Filtered retrains use 12000 steps: the base recipe's 24000 steps x 128 over 300 demos is 12000 over 150.
 # Each command is independent: rerun a single one to refresh one row. Filtered retrains can run in parallel.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,9 +15,9 @@ $M apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false $SEEDS $P
 for tau in 0.2 0.7 1.0; do
   $M apply specs/push_t.yaml name=push_t_tau$tau edit.tau=$tau $SEEDS $P
 done
-$M compare specs/push_t.yaml name=push_t_compare $SEEDS --methods more,cpl,dynaguide
+$M compare specs/push_t.yaml name=push_t_compare $SEEDS --methods cpl,dynaguide
 for m in left right; do
-  $M train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" \
+  $M train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" training.steps=12000 \
      publish.name=push_t/dp-filtered-$m publish.enabled=false
 done
 .venv/bin/python scripts/results_table.py

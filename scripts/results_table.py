@@ -24,13 +24,13 @@ PUSH_T_ROWS = [
     ("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
      f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}"),
     ("CPL", "runs/push_t_compare/compare/compare.json", "compare:cpl",
-     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods more,cpl,dynaguide"),
+     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide"),
     ("DynaGuide", "runs/push_t_compare/compare/compare.json", "compare:dynaguide",
-     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods more,cpl,dynaguide"),
+     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide"),
     ("Filtered-retrain ref.", ["runs/train/push_t_dp_filtered_left/report.json",
                                "runs/train/push_t_dp_filtered_right/report.json"], "train",
      "more train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_{left,right} keep_modes=[{left,right}] "
-     "targets=[[{left,right}]] publish.name=push_t/dp-filtered-{left,right}"),
+     "targets=[[{left,right}]] training.steps=12000 publish.name=push_t/dp-filtered-{left,right}"),
 ]
 ABLATION_ROWS = [
     ("MoRE (full)", "runs/push_t_demos/report.json", "edited", f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
