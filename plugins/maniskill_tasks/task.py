@@ -13,7 +13,55 @@ from . import pillars_geometry as PG
 from .expert import make_push_pillars_expert, make_push_wall_expert
 
 
-class PushWallTask(Task):
+class _ManiSkillPushTask(Task):
+    """What the two pushing tasks share: options, the ManiSkill check, the geometry rule on the cube's path and
+    the trajectory pictures. A subclass sets ``name``, ``modes``, ``geometry`` (its geometry module) and
+    ``_env_class()``."""
+
+    geometry = G
+    max_episode_steps = 150
+
+    def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01):
+        from .push_wall_env import RENDER_BACKENDS
+
+        if render_backend not in RENDER_BACKENDS:
+            raise ValueError(f"unknown render_backend {render_backend!r}; expected one of {RENDER_BACKENDS}")
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_backend = render_backend
+        self.robot_init_qpos_noise = float(robot_init_qpos_noise)
+        self.expert_jitter = float(expert_jitter)
+
+    def _env_class(self):
+        raise NotImplementedError
+
+    def make_env(self, split: str = "eval", render: bool = False):
+        from .push_wall_env import maniskill_available
+
+        if not maniskill_available():
+            raise RuntimeError(f"the {self.name} task needs ManiSkill3: pip install -c constraints/cpu.txt "
+                               "mani-skill==3.0.1")
+        return self._env_class()(split=split, render_mode="rgb_array" if render else None,
+                                 max_episode_steps=self.max_episode_steps, render_backend=self.render_backend,
+                                 robot_init_qpos_noise=self.robot_init_qpos_noise)
+
+    def geometry_mode(self, episode: Episode) -> str | None:
+        g = self.geometry
+        return g.mode_of_trajectory(np.asarray(episode.states)[:, g.STATE_CUBE_POS][:, :2])
+
+    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
+        s = np.asarray(episode.states)
+        ax.plot(s[:, 0], s[:, 1], color=color, alpha=alpha, lw=0.9, ls=linestyle)
+
+    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
+        import rerun as rr
+
+        s = np.asarray(episode.states)
+        rec.log(f"{path}/cube", rr.LineStrips3D([s[:, self.geometry.STATE_CUBE_POS]], colors=[color]))
+        rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, self.geometry.STATE_TCP_POS]], colors=[color]))
+
+
+class PushWallTask(_ManiSkillPushTask):
     """Push-Wall (ManiSkill3, Panda, CPU simulation, state observations). Modes: ``left`` (the cube passes the
     wall on its -y side) / ``right`` (+y side).
 
@@ -25,37 +73,21 @@ class PushWallTask(Task):
 
     name = "push_wall"
     modes = G.MODES
-    max_episode_steps = 150
+    geometry = G
 
     def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
                  robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.22):
-        from .push_wall_env import RENDER_BACKENDS
-
-        if render_backend not in RENDER_BACKENDS:
-            raise ValueError(f"unknown render_backend {render_backend!r}; expected one of {RENDER_BACKENDS}")
-        self.max_episode_steps = int(max_episode_steps)
-        self.render_backend = render_backend
-        self.robot_init_qpos_noise = float(robot_init_qpos_noise)
-        self.expert_jitter = float(expert_jitter)
+        super().__init__(max_episode_steps, render_backend, robot_init_qpos_noise, expert_jitter)
         self.expert_route_y = float(expert_route_y)
 
-    def make_env(self, split: str = "eval", render: bool = False):
-        from .push_wall_env import PushWallBenchmarkEnv, maniskill_available
+    def _env_class(self):
+        from .push_wall_env import PushWallBenchmarkEnv
 
-        if not maniskill_available():
-            raise RuntimeError("the push_wall task needs ManiSkill3: pip install -c constraints/cpu.txt "
-                               "mani-skill==3.0.1")
-        return PushWallBenchmarkEnv(split=split, render_mode="rgb_array" if render else None,
-                                    max_episode_steps=self.max_episode_steps, render_backend=self.render_backend,
-                                    robot_init_qpos_noise=self.robot_init_qpos_noise)
+        return PushWallBenchmarkEnv
 
     def make_expert(self, mode: str, rng: np.random.Generator):
         expert = make_push_wall_expert(mode, rng, jitter=self.expert_jitter, route_y=self.expert_route_y)
         return lambda obs, info: expert(info["state"])
-
-    def geometry_mode(self, episode: Episode) -> str | None:
-        s = np.asarray(episode.states)
-        return G.mode_of_trajectory(s[:, G.STATE_CUBE_POS][:, :2])
 
     # ------------------------------------------------------------------------------------------- pictures
     def draw_scene(self, ax) -> None:
@@ -75,19 +107,8 @@ class PushWallTask(Task):
         ax.set_xticks([])
         ax.set_yticks([])
 
-    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
-        s = np.asarray(episode.states)
-        ax.plot(s[:, 0], s[:, 1], color=color, alpha=alpha, lw=0.9, ls=linestyle)
 
-    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
-        import rerun as rr
-
-        s = np.asarray(episode.states)
-        rec.log(f"{path}/cube", rr.LineStrips3D([s[:, G.STATE_CUBE_POS]], colors=[color]))
-        rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, G.STATE_TCP_POS]], colors=[color]))
-
-
-class PushPillarsTask(Task):
+class PushPillarsTask(_ManiSkillPushTask):
     """Push-Pillars (ManiSkill3, Panda, CPU simulation, state observations). Modes, by where the cube's centre
     first crosses the pillar line x = -0.06 (:data:`.pillars_geometry.MODE_INTERVALS`): ``L`` (outside the
     -y pillar), ``LG`` (the gap between the -y and the centre pillar), ``RG`` (the other gap), ``R`` (outside
@@ -98,37 +119,16 @@ class PushPillarsTask(Task):
 
     name = "push_pillars"
     modes = PG.MODES
-    max_episode_steps = 150
+    geometry = PG
 
-    def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
-                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01):
-        from .push_wall_env import RENDER_BACKENDS
+    def _env_class(self):
+        from .push_pillars_env import PushPillarsBenchmarkEnv
 
-        if render_backend not in RENDER_BACKENDS:
-            raise ValueError(f"unknown render_backend {render_backend!r}; expected one of {RENDER_BACKENDS}")
-        self.max_episode_steps = int(max_episode_steps)
-        self.render_backend = render_backend
-        self.robot_init_qpos_noise = float(robot_init_qpos_noise)
-        self.expert_jitter = float(expert_jitter)
-
-    def make_env(self, split: str = "eval", render: bool = False):
-        from .push_pillars_env import PushPillarsBenchmarkEnv, maniskill_available
-
-        if not maniskill_available():
-            raise RuntimeError("the push_pillars task needs ManiSkill3: pip install -c constraints/cpu.txt "
-                               "mani-skill==3.0.1")
-        return PushPillarsBenchmarkEnv(split=split, render_mode="rgb_array" if render else None,
-                                       max_episode_steps=self.max_episode_steps,
-                                       render_backend=self.render_backend,
-                                       robot_init_qpos_noise=self.robot_init_qpos_noise)
+        return PushPillarsBenchmarkEnv
 
     def make_expert(self, mode: str, rng: np.random.Generator):
         expert = make_push_pillars_expert(mode, rng, jitter=self.expert_jitter)
         return lambda obs, info: expert(info["state"])
-
-    def geometry_mode(self, episode: Episode) -> str | None:
-        s = np.asarray(episode.states)
-        return PG.mode_of_trajectory(s[:, PG.STATE_CUBE_POS][:, :2])
 
     # ------------------------------------------------------------------------------------------- pictures
     def draw_scene(self, ax) -> None:
@@ -149,14 +149,3 @@ class PushPillarsTask(Task):
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-
-    def draw_episode(self, ax, episode: Episode, color, alpha: float = 0.6, linestyle: str = "-") -> None:
-        s = np.asarray(episode.states)
-        ax.plot(s[:, 0], s[:, 1], color=color, alpha=alpha, lw=0.9, ls=linestyle)
-
-    def log_episode_rerun(self, rec, path: str, episode: Episode, color) -> None:
-        import rerun as rr
-
-        s = np.asarray(episode.states)
-        rec.log(f"{path}/cube", rr.LineStrips3D([s[:, PG.STATE_CUBE_POS]], colors=[color]))
-        rec.log(f"{path}/tcp", rr.LineStrips3D([s[:, PG.STATE_TCP_POS]], colors=[color]))
