@@ -74,7 +74,8 @@ def main(argv: list[str]) -> int:
     lat50 = compare_latency({"base": base, "edited": res.policy}, b50, repeats=40)
     out = {
         "machine": {"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-                    "python": platform.python_version()},
+                    "python": platform.python_version(),
+                    "load_average_1min_at_end": os.getloadavg()[0]},
         "base": r.base_entry.ref if r.base_entry else str(r.base_path),
         "classifier_fit_s": t_clf,
         "edit": {"steps": spec.edit.steps, "batch_size": spec.edit.batch_size, "wall_s": t_edit,
@@ -97,7 +98,8 @@ def main(argv: list[str]) -> int:
     md = [
         f"# Benchmark `{name}`: MoRE edit of `{spec_path}` toward `{target}`", "",
         f"Machine: {out['machine']['cpu']}, {out['machine']['torch_threads']} torch threads, torch "
-        f"{out['machine']['torch']}. Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
+        f"{out['machine']['torch']} (1-minute load average {out['machine']['load_average_1min_at_end']:.1f} at the end: "
+        f"wall times include any concurrent work; the latency ratio interleaves the two policies). Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
         f"Command: `python benchmarks/bench_edit.py {spec_path} {target} {name}` ({out['date']}).", "",
         "| quantity | value |", "|---|---|",
         f"| classifier fit (feature caching + training) | {t_clf:.1f} s |",
