@@ -27,6 +27,10 @@ class Task(ABC):
     #: the mode names, in the order used for classifier logits
     modes: ClassVar[tuple[str, ...]]
     max_episode_steps: ClassVar[int]
+    #: worker processes that step the environments of a rollout (1: all in the policy's process); a task whose
+    #: simulator is slow per environment sets more (an instance attribute is fine). ``MORE_EVAL_WORKERS``
+    #: overrides it. See :mod:`more_framework.eval.env_workers`.
+    eval_workers: int = 1
 
     @abstractmethod
     def make_env(self, split: str = "eval", render: bool = False):

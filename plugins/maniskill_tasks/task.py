@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from more_framework.data.episodes import Episode
@@ -22,7 +24,7 @@ class _ManiSkillPushTask(Task):
     max_episode_steps = 150
 
     def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
-                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01):
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, eval_workers: int | None = None):
         from .push_wall_env import RENDER_BACKENDS
 
         if render_backend not in RENDER_BACKENDS:
@@ -31,6 +33,9 @@ class _ManiSkillPushTask(Task):
         self.render_backend = render_backend
         self.robot_init_qpos_noise = float(robot_init_qpos_noise)
         self.expert_jitter = float(expert_jitter)
+        # one simulated environment per process runs at ~400 steps/s on a CPU core: rollouts step their
+        # environments in this many worker processes (more_framework.eval.env_workers)
+        self.eval_workers = int(eval_workers) if eval_workers is not None else min(4, os.cpu_count() or 1)
 
     def _env_class(self):
         raise NotImplementedError
@@ -69,15 +74,17 @@ class PushWallTask(_ManiSkillPushTask):
     ``scripts/setup_lavapipe.sh``, else ``"none"``, which simulates the same physics without a renderer),
     ``robot_init_qpos_noise`` (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert),
     ``expert_route_y`` (0.22 m: how far beside the wall's centre line the expert's routes pass, so that the cube
-    crosses x = 0 at |y| ~ 0.2-0.23, as the paper's demonstrations do at ~0.18-0.25)."""
+    crosses x = 0 at |y| ~ 0.2-0.23, as the paper's demonstrations do at ~0.18-0.25), ``eval_workers`` (worker
+    processes that step the environments of a rollout; default ``min(4, cpu count)``)."""
 
     name = "push_wall"
     modes = G.MODES
     geometry = G
 
     def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
-                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.22):
-        super().__init__(max_episode_steps, render_backend, robot_init_qpos_noise, expert_jitter)
+                 robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, expert_route_y: float = 0.22,
+                 eval_workers: int | None = None):
+        super().__init__(max_episode_steps, render_backend, robot_init_qpos_noise, expert_jitter, eval_workers)
         self.expert_route_y = float(expert_route_y)
 
     def _env_class(self):
@@ -115,7 +122,8 @@ class PushPillarsTask(_ManiSkillPushTask):
     the +y pillar).
 
     Options: ``max_episode_steps`` (150), ``render_backend`` (as for ``push_wall``), ``robot_init_qpos_noise``
-    (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert; the gap routes' y gets 30 % of it)."""
+    (0.02 rad), ``expert_jitter`` (0.01 m: waypoint jitter of the expert; the gap routes' y gets 30 % of it),
+    ``eval_workers`` (as for ``push_wall``)."""
 
     name = "push_pillars"
     modes = PG.MODES
