@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from more_framework.data.editing import build_editing_data  # noqa: E402
-from more_framework.eval.latency import compare_latency  # noqa: E402
+from more_framework.eval.latency import compare_latency, latency_ratio  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
 from more_framework.resolve import find_path, resolve_spec  # noqa: E402
@@ -82,10 +82,10 @@ def main(argv: list[str]) -> int:
                  "s_per_step": t_edit / spec.edit.steps},
         "eval": {"rollouts": len(eps), "env_steps": steps, "wall_s": t_eval},
         "latency_batch1": {"base_ms": 1e3 * lat1["base"]["median_s"], "edited_ms": 1e3 * lat1["edited"]["median_s"],
-                           "ratio": lat1["edited"]["median_s"] / lat1["base"]["median_s"], "repeats": 200},
+                           "ratio": latency_ratio(lat1), "repeats": 200},
         "latency_batch50": {"base_ms": 1e3 * lat50["base"]["median_s"],
                             "edited_ms": 1e3 * lat50["edited"]["median_s"],
-                            "ratio": lat50["edited"]["median_s"] / lat50["base"]["median_s"], "repeats": 40},
+                            "ratio": latency_ratio(lat50), "repeats": 40},
         "parameters": int(sum(p.numel() for p in base.parameters())),
         "edited_parameters_equal_shapes": all(
             a.shape == b.shape for a, b in zip(base.state_dict().values(), res.policy.state_dict().values())),
@@ -108,7 +108,7 @@ def main(argv: list[str]) -> int:
         f"| evaluation, {len(eps)} closed-loop rollouts ({steps} env steps), batched | {t_eval:.1f} s |",
         f"| latency, batch 1: base / edited | {out['latency_batch1']['base_ms']:.2f} ms / "
         f"{out['latency_batch1']['edited_ms']:.2f} ms |",
-        f"| **latency ratio edited / base, batch 1** | **{out['latency_batch1']['ratio']:.3f}** |",
+        f"| **latency ratio edited / base, batch 1** (median of per-round ratios) | **{out['latency_batch1']['ratio']:.3f}** |",
         f"| latency ratio edited / base, batch 50 | {out['latency_batch50']['ratio']:.3f} |", "",
         "The edited checkpoint has the base policy's modules, buffers and shapes "
         f"({out['edited_parameters_equal_shapes']}); the ratio differs from 1 only by timing noise.", "",

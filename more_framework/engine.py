@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from .data.editing import EditingData, build_editing_data
-from .eval.latency import compare_latency
+from .eval.latency import compare_latency, latency_ratio
 from .eval.metrics import avg_max, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
 from .plugin_api.interfaces import EditMethod, MethodContext
@@ -114,7 +114,7 @@ def _latency(base, policy, data: EditingData, repeats: int) -> dict:
     obs = data.val.batch(torch.arange(1))["obs"]
     lat = compare_latency({"base": base, "edited": policy}, obs, repeats=repeats)
     return {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
-            "ratio": lat["edited"]["median_s"] / lat["base"]["median_s"], "repeats": repeats}
+            "ratio": latency_ratio(lat), "repeats": repeats}
 
 
 def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dict, training_seed: int) -> str:

@@ -54,6 +54,13 @@ PAPER = {
 }
 
 
+# the paper ran its ablations on other tasks: retain/redirect-only on the Quadruped, the tau sweep on Push-Wall
+PAPER_ABLATIONS = {"MoRE (full)": "84.3 / 95.3 | 84.7 / -", "retain only": "49.0 / - | 100.0 / -",
+                   "redirect only": "27.0 / - | 53.0 / -"}
+PAPER_TAU = {"tau = 0.2": "80.3 / - | - / -", "tau = 0.5": "80.7 / - | - / -", "tau = 0.7": "80.7 / - | - / -",
+             "tau = 1.0": "72.7 / - | - / -"}
+
+
 def _load(path):
     p = ROOT / path
     return json.loads(p.read_text()) if p.exists() else None
@@ -111,11 +118,11 @@ def _latency(kind, src):
     return f"{lat['ratio']:.2f}" if lat else ""
 
 
-def table(rows, paper=None) -> str:
+def table(rows, paper=None, paper_label="paper") -> str:
     head = "| method | SR Avg / Max | TCR Avg / Max | per target SR/TCR | rollouts per target | latency vs base |"
     sep = "|---|---|---|---|---|---|"
     if paper:
-        head += " paper SR | paper TCR |"
+        head += f" {paper_label} SR | {paper_label} TCR |"
         sep += "---|---|"
     lines = [head, sep]
     for name, src, kind, _ in rows:
@@ -133,8 +140,10 @@ def main() -> int:
     block = "\n\n".join([
         BEGIN,
         "### Push-T (Diffusion Policy, 2 -> 1, targets left and right)\n\n" + table(PUSH_T_ROWS, PAPER),
-        "### Ablations (Push-T, editing from demonstrations)\n\n" + table(ABLATION_ROWS),
-        "### Gate threshold tau (Push-T, editing from demonstrations, gamma as in the spec)\n\n" + table(TAU_ROWS),
+        "### Ablations (Push-T, editing from demonstrations)\n\n"
+        + table(ABLATION_ROWS, PAPER_ABLATIONS, "paper (Quadruped)"),
+        "### Gate threshold tau (Push-T, editing from demonstrations, gamma as in the spec)\n\n"
+        + table(TAU_ROWS, PAPER_TAU, "paper (Push-Wall, gamma 0.002)"),
         END,
     ])
     doc = ROOT / "docs" / "results.md"
