@@ -15,6 +15,7 @@ $M apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false $SEEDS $P
 for tau in 0.2 0.7 1.0; do
   $M apply specs/push_t.yaml name=push_t_tau$tau edit.tau=$tau $SEEDS $P
 done
+$M apply specs/push_t.yaml name=push_t_gamma0.02 edit.gamma=0.02 $SEEDS $P
 $M compare specs/push_t.yaml name=push_t_compare $SEEDS --methods cpl,dynaguide
 for m in left right; do
   $M train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" training.steps=12000 \

@@ -43,6 +43,12 @@ TAU_ROWS = [(f"tau = {t}", f"runs/push_t_tau{t}/report.json" if t != 0.5 else "r
              "edited", f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {SEEDS}"
              if t != 0.5 else f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}")
             for t in (0.2, 0.5, 0.7, 1.0)]
+GAMMA_ROWS = [
+    ("gamma = 0.005 (spec)", "runs/push_t_demos/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
+    ("gamma = 0.02", "runs/push_t_gamma0.02/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_gamma0.02 edit.gamma=0.02 {SEEDS}"),
+]
 
 PAPER = {
     "Original policy": "50.0 / 54.0 | 100.0 / 100.0",
@@ -144,6 +150,7 @@ def main() -> int:
         + table(ABLATION_ROWS, PAPER_ABLATIONS, "paper (Quadruped)"),
         "### Gate threshold tau (Push-T, editing from demonstrations, gamma as in the spec)\n\n"
         + table(TAU_ROWS, PAPER_TAU, "paper (Push-Wall, gamma 0.002)"),
+        "### Redirect weight gamma (Push-T, editing from demonstrations, tau 0.5)\n\n" + table(GAMMA_ROWS),
         END,
     ])
     doc = ROOT / "docs" / "results.md"
