@@ -7,15 +7,16 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/more
 SEEDS="eval.training_seeds=[0,1,2]"
+G5="edit.gamma=0.005"   # the paper's setting (the spec's default is 0.02)
 P="publish.enabled=false"
-$M apply specs/push_t.yaml name=push_t_demos $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_demos $G5 $SEEDS $P
 $M apply specs/push_t_rollouts.yaml name=push_t_rollouts3 $SEEDS $P
-$M apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false $SEEDS $P
-$M apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false $G5 $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false $G5 $SEEDS $P
 for tau in 0.2 0.7 1.0; do
-  $M apply specs/push_t.yaml name=push_t_tau$tau edit.tau=$tau $SEEDS $P
+  $M apply specs/push_t.yaml name=push_t_tau$tau edit.tau=$tau $G5 $SEEDS $P
 done
-$M apply specs/push_t.yaml name=push_t_gamma0.02 edit.gamma=0.02 $SEEDS $P
+$M apply specs/push_t.yaml name=push_t_gamma0.02 $SEEDS $P
 $M compare specs/push_t.yaml name=push_t_compare $SEEDS --methods cpl,dynaguide
 for m in left right; do
   $M train specs/train/push_t_dp_base.yaml name=push_t_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" training.steps=12000 \

@@ -16,11 +16,14 @@ BEGIN, END = "<!-- generated:push_t:begin -->", "<!-- generated:push_t:end -->"
 
 # (row, report path, how to read it, command)
 SEEDS = "eval.training_seeds=[0,1,2]"
+G5 = "edit.gamma=0.005"  # the paper's setting; the spec's default is 0.02
 PUSH_T_ROWS = [
     ("Original policy", "runs/push_t_demos/report.json", "base",
-     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}  (its base-policy rows)"),
-    ("MoRE (demos 40L + 56R)", "runs/push_t_demos/report.json", "edited",
-     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
+     f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}  (its base-policy rows)"),
+    ("MoRE (demos 40L + 56R, gamma 0.005 as in the paper)", "runs/push_t_demos/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}"),
+    ("MoRE (demos 40L + 56R, gamma 0.02: the spec)", "runs/push_t_gamma0.02/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}"),
     ("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
      f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}"),
     ("CPL", "runs/push_t_compare/compare/compare.json", "compare:cpl",
@@ -33,26 +36,28 @@ PUSH_T_ROWS = [
      "targets=[[{left,right}]] training.steps=12000 publish.name=push_t/dp-filtered-{left,right}"),
 ]
 ABLATION_ROWS = [
-    ("MoRE (full)", "runs/push_t_demos/report.json", "edited", f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
+    ("MoRE (full)", "runs/push_t_demos/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}"),
     ("retain only", "runs/push_t_retain_only/report.json", "edited",
-     f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {SEEDS}"),
+     f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {G5} {SEEDS}"),
     ("redirect only", "runs/push_t_redirect_only/report.json", "edited",
-     f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {SEEDS}"),
+     f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {G5} {SEEDS}"),
 ]
 TAU_ROWS = [(f"tau = {t}", f"runs/push_t_tau{t}/report.json" if t != 0.5 else "runs/push_t_demos/report.json",
-             "edited", f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {SEEDS}"
-             if t != 0.5 else f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}")
+             "edited", f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS}"
+             if t != 0.5 else f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}")
             for t in (0.2, 0.5, 0.7, 1.0)]
 GAMMA_ROWS = [
-    ("gamma = 0.005 (spec)", "runs/push_t_demos/report.json", "edited",
-     f"more apply specs/push_t.yaml name=push_t_demos {SEEDS}"),
-    ("gamma = 0.02", "runs/push_t_gamma0.02/report.json", "edited",
-     f"more apply specs/push_t.yaml name=push_t_gamma0.02 edit.gamma=0.02 {SEEDS}"),
+    ("gamma = 0.005 (the paper's)", "runs/push_t_demos/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}"),
+    ("gamma = 0.02 (the spec's)", "runs/push_t_gamma0.02/report.json", "edited",
+     f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}"),
 ]
 
 PAPER = {
     "Original policy": "50.0 / 54.0 | 100.0 / 100.0",
-    "MoRE (demos 40L + 56R)": "98.3 / 100.0 | 98.7 / 100.0",
+    "MoRE (demos 40L + 56R, gamma 0.005 as in the paper)": "98.3 / 100.0 | 98.7 / 100.0",
+    "MoRE (demos 40L + 56R, gamma 0.02: the spec)": "98.3 / 100.0 | 98.7 / 100.0",
     "MoRE (rollouts)": "88.0 / 98.0 | 88.0 / 98.0",
     "CPL": "90.3 / 96.0 | 94.0 / 100.0",
     "DynaGuide": "49.7 / 52.7 | 100.0 / 100.0",
@@ -146,9 +151,9 @@ def main() -> int:
     block = "\n\n".join([
         BEGIN,
         "### Push-T (Diffusion Policy, 2 -> 1, targets left and right)\n\n" + table(PUSH_T_ROWS, PAPER),
-        "### Ablations (Push-T, editing from demonstrations)\n\n"
+        "### Ablations (Push-T, editing from demonstrations, gamma 0.005)\n\n"
         + table(ABLATION_ROWS, PAPER_ABLATIONS, "paper (Quadruped)"),
-        "### Gate threshold tau (Push-T, editing from demonstrations, gamma as in the spec)\n\n"
+        "### Gate threshold tau (Push-T, editing from demonstrations, gamma 0.005)\n\n"
         + table(TAU_ROWS, PAPER_TAU, "paper (Push-Wall, gamma 0.002)"),
         "### Redirect weight gamma (Push-T, editing from demonstrations, tau 0.5)\n\n" + table(GAMMA_ROWS),
         END,

@@ -1,7 +1,7 @@
 # MoRE on Push-T with Diffusion Policy: edit the shipped mixed-mode base policy (it goes round the T on the
 # left or on the right) so that it uses only one side. Both single targets run in one go.
 #   more apply specs/push_t.yaml                      # defaults below
-#   more apply specs/push_t.yaml edit.gamma=0.002     # any field can be overridden on the command line
+#   more apply specs/push_t.yaml edit.gamma=0.005     # any field can be overridden on the command line
 name: push_t
 description: Push-T, Diffusion Policy, 2 -> 1 (left / right), editing from demonstrations
 zoo: zoo
@@ -34,7 +34,8 @@ classifier:
   batch_size: 256
 
 edit:
-  gamma: 0.005
+  gamma: 0.02              # the paper's grid is {0.002, 0.005}; on our Push-T policy 0.02 edits every seed fully
+                           # (docs/results.md: 100 / 100 SR over 3 training seeds, against 92.3 / 96.7 at 0.005)
   tau: 0.5
   steps: 300
   lr: 1.0e-4
