@@ -82,10 +82,11 @@ def main(argv: list[str]) -> int:
                  "s_per_step": t_edit / spec.edit.steps},
         "eval": {"rollouts": len(eps), "env_steps": steps, "wall_s": t_eval},
         "latency_batch1": {"base_ms": 1e3 * lat1["base"]["median_s"], "edited_ms": 1e3 * lat1["edited"]["median_s"],
-                           "ratio": latency_ratio(lat1), "repeats": 200},
+                           "ratio": latency_ratio(lat1), "cpu_ratio": latency_ratio(lat1, clock="cpu"), "repeats": 200},
         "latency_batch50": {"base_ms": 1e3 * lat50["base"]["median_s"],
                             "edited_ms": 1e3 * lat50["edited"]["median_s"],
-                            "ratio": latency_ratio(lat50), "repeats": 40},
+                            "ratio": latency_ratio(lat50), "cpu_ratio": latency_ratio(lat50, clock="cpu"),
+                            "repeats": 40},
         "parameters": int(sum(p.numel() for p in base.parameters())),
         "edited_parameters_equal_shapes": all(
             a.shape == b.shape for a, b in zip(base.state_dict().values(), res.policy.state_dict().values())),
@@ -109,7 +110,9 @@ def main(argv: list[str]) -> int:
         f"| latency, batch 1: base / edited | {out['latency_batch1']['base_ms']:.2f} ms / "
         f"{out['latency_batch1']['edited_ms']:.2f} ms |",
         f"| **latency ratio edited / base, batch 1** (median of per-round ratios) | **{out['latency_batch1']['ratio']:.3f}** |",
-        f"| latency ratio edited / base, batch 50 | {out['latency_batch50']['ratio']:.3f} |", "",
+        f"| latency ratio edited / base, batch 1, CPU time of the call | {out['latency_batch1']['cpu_ratio']:.3f} |",
+        f"| latency ratio edited / base, batch 50 (wall / CPU time) | {out['latency_batch50']['ratio']:.3f} / "
+        f"{out['latency_batch50']['cpu_ratio']:.3f} |", "",
         "The edited checkpoint has the base policy's modules, buffers and shapes "
         f"({out['edited_parameters_equal_shapes']}); the ratio differs from 1 only by timing noise.", "",
     ]

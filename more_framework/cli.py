@@ -80,7 +80,8 @@ def _print_summary(report: dict) -> None:
     console.print(t)
     lat = report.get("latency")
     if lat:
-        console.print(f"inference latency edited/base: {lat['ratio']:.3f} "
+        cpu = f", CPU time {lat['cpu_ratio']:.3f}" if "cpu_ratio" in lat else ""
+        console.print(f"inference latency edited/base: {lat['ratio']:.3f}{cpu} "
                       f"({lat['edited_ms']:.2f} ms vs {lat['base_ms']:.2f} ms)")
 
 

@@ -114,7 +114,7 @@ def _latency(base, policy, data: EditingData, repeats: int) -> dict:
     obs = data.val.batch(torch.arange(1))["obs"]
     lat = compare_latency({"base": base, "edited": policy}, obs, repeats=repeats)
     return {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
-            "ratio": latency_ratio(lat), "repeats": repeats}
+            "ratio": latency_ratio(lat), "cpu_ratio": latency_ratio(lat, clock="cpu"), "repeats": repeats}
 
 
 def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dict, training_seed: int) -> str:

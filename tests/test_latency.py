@@ -31,3 +31,13 @@ def test_paired_ratio_is_robust_to_load_changing_during_the_measurement():
     assert latency_ratio(lat) == 1.0
     lat["edited"]["times_s"] = [1.1 * t for t in base]
     assert abs(latency_ratio(lat) - 1.1) < 1e-9
+
+
+def test_cpu_time_ratio_is_reported_beside_the_wall_clock_one():
+    lat = {"base": {"times_s": [1.0, 5.0], "cpu_s": [1.0, 1.0]},
+           "edited": {"times_s": [5.0, 1.0], "cpu_s": [1.0, 1.0]}}
+    assert latency_ratio(lat, clock="cpu") == 1.0
+    import pytest
+
+    with pytest.raises(KeyError):
+        latency_ratio(lat, clock="gpu")

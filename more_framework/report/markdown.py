@@ -48,7 +48,9 @@ def write_markdown(report: dict, path: Path) -> Path:
         L += ["## Inference latency", "",
               f"One `predict_action_chunk` call (batch 1), median of {lat['repeats']} interleaved calls: base "
               f"{lat['base_ms']:.2f} ms, edited {lat['edited_ms']:.2f} ms, ratio **{lat['ratio']:.3f}** "
-              "(the edited checkpoint has the base policy's modules and inference path).", ""]
+              + (f"(CPU time of the calls: {lat['cpu_ratio']:.3f}) " if "cpu_ratio" in lat else "")
+              + "(median of per-round ratios; the edited checkpoint has the base policy's modules and inference "
+              "path).", ""]
     if r.get("method") == "more":
         L += ["## Classifier and edit", "", "| training seed | classifier held-out acc | target | best edit step | "
               "held-out loss | edit wall s |", "|---|---|---|---|---|---|"]
