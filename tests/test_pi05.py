@@ -295,7 +295,10 @@ def test_prefix_cache_is_computed_once_per_call(tiny, monkeypatch):
 
 # ----------------------------------------------------------------------------------------------- features
 def test_prefix_pool_gradient_reaches_decoder_not_vision(tiny):
-    tiny.model.vision.requires_grad_(True)  # even if someone unfreezes it, the frozen config keeps it out
+    # the edit's parameter selection: only editable_parameters() require grad
+    editable = {id(p) for p in tiny.editable_parameters()}
+    for p in tiny.parameters():
+        p.requires_grad_(id(p) in editable)
     feats = VLAPrefixPool().features(tiny, {"obs": make_obs(b=2)})
     assert feats.shape == (2, tiny.config.width)
     feats.pow(2).sum().backward()
@@ -316,6 +319,30 @@ def test_editable_parameters_are_everything_but_the_vision_tower(tiny):
     assert editable == rest
     assert id(tiny.model.llm.embed_tokens.weight) in editable and id(tiny.model.time_mlp_out.bias) in editable
     assert not any(p.requires_grad for p in Pi05Policy(Pi05Config.tiny()).model.vision.parameters())
+    # with freeze_vision off the tower is editable too
+    cfg = Pi05Config.tiny()
+    cfg.freeze_vision = False
+    unfrozen = Pi05Policy(cfg)
+    assert {id(p) for p in unfrozen.editable_parameters()} == {id(p) for p in unfrozen.model.parameters()}
+
+
+def test_training_from_scratch_trains_the_vision_tower_that_editing_freezes():
+    """`more train` optimises every parameter: the tower is frozen for editing only (the test above)."""
+    from more_framework.data.windows import Windows
+    from more_framework.training.trainer import TrainRecipe, train_policy
+
+    policy = Pi05Policy(Pi05Config.tiny())
+    cfg = policy.config
+    n = 6
+    obs = make_obs(b=n)
+    windows = Windows(obs, torch.randn(n, cfg.chunk_size, cfg.action_dim), torch.arange(n), torch.zeros(n, dtype=torch.long),
+                      torch.zeros(n, dtype=torch.long))
+    policy.fit_normalizers(obs, windows.action)
+    before = {k: v.clone() for k, v in policy.model.vision.state_dict().items()}
+    train_policy(policy, windows, TrainRecipe(steps=3, batch_size=4, lr=1e-2, warmup_steps=0, ema_max_decay=0.0,
+                                              checkpoint_every=100, log_every=100))
+    assert any(not torch.equal(before[k], v) for k, v in policy.model.vision.state_dict().items())
+    assert set(map(id, policy.trainable_parameters())) == set(map(id, policy.parameters()))
 
 
 # -------------------------------------------------------------------------------------------- checkpoints

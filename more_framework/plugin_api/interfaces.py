@@ -82,6 +82,12 @@ class Policy(nn.Module):
         """Parameters MoRE may change (frozen encoders excluded)."""
         raise NotImplementedError
 
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """Parameters ``more train`` optimises when it trains the policy from scratch (default: all of them;
+        a policy with a pretrained encoder it keeps fixed returns the rest). Parts frozen for *editing* are
+        trained here."""
+        return list(self.parameters())
+
     def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
         """Fit input/output normalisation on training windows (before training from scratch)."""
 

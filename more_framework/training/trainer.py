@@ -87,6 +87,9 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
     ``state_dir`` resumes from it. Returns a summary with the loss curve."""
     torch.manual_seed(seed)
     policy.train()
+    trainable = {id(p) for p in policy.trainable_parameters()}
+    for p in policy.parameters():
+        p.requires_grad_(id(p) in trainable)
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=recipe.lr, betas=recipe.betas, weight_decay=recipe.weight_decay)
     sched = get_cosine_schedule_with_warmup(opt, recipe.warmup_steps, recipe.steps)

@@ -71,8 +71,10 @@ class Pi05Model(nn.Module):
     # ----------------------------------------------------------------------------------------- prefix
     def embed_images(self, pixels: torch.Tensor) -> torch.Tensor:
         """SigLIP tokens of ``(N, 3, S, S)`` images projected to the Gemma width. The tower runs without
-        autograd when it is frozen; the projector is always differentiable."""
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_vision):
+        autograd when its parameters are frozen (editing: ``freeze_vision``); the projector is always
+        differentiable."""
+        tower_trains = any(p.requires_grad for p in self.vision.parameters())
+        with torch.set_grad_enabled(torch.is_grad_enabled() and tower_trains):
             feats = self.vision(pixels)
         return self.projector(feats.to(self.projector.weight.dtype))
 

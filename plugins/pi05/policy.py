@@ -143,8 +143,10 @@ class Pi05Policy(Policy):
         return err.pow(2).mean(dim=(1, 2))
 
     def editable_parameters(self) -> list[nn.Parameter]:
-        """Everything downstream of the frozen vision tower: projector, Gemma decoder (embedding included),
-        action expert, action and time projections."""
+        """Everything downstream of the vision tower (frozen for editing unless ``freeze_vision`` is off):
+        projector, Gemma decoder (embedding included), action expert, action and time projections."""
+        if not self.config.freeze_vision:
+            return list(self.model.parameters())
         vision = {id(p) for p in self.model.vision.parameters()}
         return [p for p in self.model.parameters() if id(p) not in vision]
 
