@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from more_framework.data.editing import build_editing_data  # noqa: E402
-from more_framework.eval.latency import compare_latency, latency_ratio  # noqa: E402
+from more_framework.eval.latency import compare_latency, count_flops, latency_ratio  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
 from more_framework.resolve import find_path, resolve_spec  # noqa: E402
@@ -72,7 +72,9 @@ def main(argv: list[str]) -> int:
     b50 = data.val.batch(torch.arange(50))["obs"]
     lat1 = compare_latency({"base": base, "edited": res.policy}, b1, repeats=200)
     lat50 = compare_latency({"base": base, "edited": res.policy}, b50, repeats=40)
+    flops = {"base": count_flops(base, b1), "edited": count_flops(res.policy, b1)}
     out = {
+        "flops_per_chunk_batch1": flops,
         "machine": {"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
                     "python": platform.python_version(),
                     "load_average_1min_at_end": os.getloadavg()[0]},
@@ -107,6 +109,8 @@ def main(argv: list[str]) -> int:
         f"| MoRE edit, {spec.edit.steps} steps, batch {spec.edit.batch_size} per term | {t_edit:.1f} s "
         f"({1e3 * t_edit / spec.edit.steps:.0f} ms/step) |",
         f"| evaluation, {len(eps)} closed-loop rollouts ({steps} env steps), batched | {t_eval:.1f} s |",
+        f"| FLOPs per action chunk, batch 1: base / edited (exact count) | {flops['base'] / 1e6:.2f} M / "
+        f"{flops['edited'] / 1e6:.2f} M (ratio {flops['edited'] / flops['base']:.3f}) |",
         f"| latency, batch 1: base / edited | {out['latency_batch1']['base_ms']:.2f} ms / "
         f"{out['latency_batch1']['edited_ms']:.2f} ms |",
         f"| **latency ratio edited / base, batch 1** (median of per-round ratios) | **{out['latency_batch1']['ratio']:.3f}** |",

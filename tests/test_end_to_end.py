@@ -12,6 +12,7 @@ import torch
 from more_framework.data.demos import generate_demos
 from more_framework.data.episodes import save_episodes
 from more_framework.engine import run_spec
+from more_framework.eval.latency import count_flops
 from more_framework.spec.loader import load_spec, load_yaml_model
 from more_framework.spec.train_schema import TrainSpec
 from more_framework.training.run import run_training
@@ -86,6 +87,9 @@ def test_tiny_edit_end_to_end(workspace):
         assert edited.state_dict().keys() == base.state_dict().keys()
         assert any(not torch.equal(a, b) for a, b in zip(edited.model.parameters(), base.model.parameters()))
         assert torch.equal(edited.obs_normalizer.low, base.obs_normalizer.low)
+        # zero added inference cost, counted exactly
+        obs = {"state": torch.zeros(1, base.n_obs_steps, 5)}
+        assert count_flops(edited, obs) == count_flops(base, obs) > 0
 
 
 def test_cli_apply_prints_report_paths(workspace):

@@ -40,3 +40,16 @@ def latency_ratio(lat: dict, policy: str = "edited", reference: str = "base", cl
     key = {"wall": "times_s", "cpu": "cpu_s"}[clock]
     a, b = np.asarray(lat[policy][key]), np.asarray(lat[reference][key])
     return float(np.median(a / np.maximum(b, 1e-9)))
+
+
+@torch.no_grad()
+def count_flops(policy, obs: dict[str, torch.Tensor], seed: int = 0) -> int:
+    """Floating-point operations of one ``predict_action_chunk`` call (``torch.utils.flop_counter``: matrix
+    products and convolutions). Unlike a timing it is exact and repeatable, so it shows "zero added inference
+    cost" on a busy machine: an edited policy has its base policy's count exactly."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    policy.eval()
+    with FlopCounterMode(display=False) as counter:
+        policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(seed))
+    return int(counter.get_total_flops())

@@ -87,7 +87,9 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
     ``state_dir`` resumes from it. Returns a summary with the loss curve."""
     torch.manual_seed(seed)
     policy.train()
-    trainable = {id(p) for p in policy.trainable_parameters()}
+    # a policy that does not subclass the Policy interface trains every parameter
+    chosen = policy.trainable_parameters() if hasattr(policy, "trainable_parameters") else policy.parameters()
+    trainable = {id(p) for p in chosen}
     for p in policy.parameters():
         p.requires_grad_(id(p) in trainable)
     params = [p for p in policy.parameters() if p.requires_grad]
