@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -23,6 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 from more_framework.data.episodes import load_episodes  # noqa: E402
 from more_framework.plugin_api.manager import default_registry  # noqa: E402
+
+from doc_blocks import replace_block  # noqa: E402  (scripts/ is on sys.path when run as a script)
 
 BEGIN, END = "<!-- generated:labeler:begin -->", "<!-- generated:labeler:end -->"
 DATASETS = {"push_t": "datasets/push_t/demos", "push_wall": "datasets/push_wall/demos",
@@ -91,15 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     block = markdown(rows, a.per_mode, a.threshold)
     print(block)
     if not a.no_write:
-        doc = ROOT / "docs" / "results.md"
-        text = doc.read_text()
-        new = f"{BEGIN}\n\n{block}\n\n{END}"
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: new, text, flags=re.S)
-        else:
-            text += "\n## Learned labeler: agreement with the geometry rule\n\n" + new + "\n"
-        doc.write_text(text)
-        print(f"updated {doc}")
+        replace_block(ROOT / "docs" / "results.md", BEGIN, END, f"{BEGIN}\n\n{block}\n\n{END}",
+                      heading="## Learned labeler: agreement with the geometry rule\n\n")
     return 0
 
 

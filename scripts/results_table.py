@@ -7,9 +7,10 @@ then `python scripts/results_table.py` rewrites the generated block of docs/resu
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
+
+from doc_blocks import replace_block
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- generated:push_t:begin -->", "<!-- generated:push_t:end -->"
@@ -158,14 +159,7 @@ def main() -> int:
         "### Redirect weight gamma (Push-T, editing from demonstrations, tau 0.5)\n\n" + table(GAMMA_ROWS),
         END,
     ])
-    doc = ROOT / "docs" / "results.md"
-    text = doc.read_text()
-    if BEGIN in text:
-        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text, flags=re.S)
-    else:
-        text += "\n" + block + "\n"
-    doc.write_text(text)
-    print(f"updated {doc}")
+    replace_block(ROOT / "docs" / "results.md", BEGIN, END, block)
     return 0
 
 
