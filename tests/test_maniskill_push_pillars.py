@@ -1,24 +1,16 @@
-"""The ManiSkill3 Push-Pillars task: the route rule, resets, observations, the pillars and the finish line in the
-simulation, the scripted expert on all four routes, and rendering through lavapipe.
+"""Push-Pillars specifics: the route rule (no simulator), the demo-split resets, and the pillars and the finish
+line in the simulation. What it shares with Push-Wall (resets, expert on every route, lavapipe, rendering) is
+tested in test_maniskill_tasks.py.
 
-The simulation tests need ``mani-skill`` (skipped without it); they run without any Vulkan driver (collision
-shapes only) or with lavapipe when ``scripts/setup_lavapipe.sh`` has installed it. The rendering test needs
-lavapipe and is skipped, saying so, without its env file."""
-
-import subprocess
-import sys
+The simulation tests need ``mani-skill`` (skipped without it)."""
 
 import numpy as np
 import pytest
 from more_plugins.maniskill_tasks import pillars_geometry as PG
-from more_plugins.maniskill_tasks.vulkan import lavapipe_env_file, lavapipe_installed
 
 needs_maniskill = pytest.mark.skipif(
     not all(__import__("importlib").util.find_spec(m) for m in ("mani_skill", "sapien")),
     reason="mani-skill is not installed (pip install -c constraints/cpu.txt mani-skill==3.0.1)")
-needs_lavapipe = pytest.mark.skipif(
-    not lavapipe_installed(),
-    reason=f"no lavapipe env file at {lavapipe_env_file()} (run: bash scripts/setup_lavapipe.sh)")
 
 
 @pytest.fixture(scope="module")
@@ -64,54 +56,11 @@ def test_route_rule_reads_the_first_crossing_of_the_pillar_line_by_intervals():
     assert PG.mode_of_trajectory(xy) == "LG"
 
 
-def test_plugin_registers_push_pillars_without_importing_maniskill():
-    """The task is found through the plugin hook by name next to push_wall, with its four modes, and creating
-    it does not pull in the simulator."""
-    from more_plugins.maniskill_tasks import plugin
-
-    from more_framework.plugin_api.manager import Registry
-
-    reg = Registry(load_entry_points=False, extra_plugins=[plugin])
-    t = reg.create("task", "push_pillars", {"max_episode_steps": 120})
-    assert t.modes == ("L", "LG", "RG", "R") and t.max_episode_steps == 120
-    assert reg.create("task", "push_wall", {}).modes == ("left", "right")
-    code = ("import sys; from more_plugins.maniskill_tasks import plugin, task; task.PushPillarsTask(); "
-            "sys.exit(int('mani_skill' in sys.modules or 'sapien' in sys.modules))")
-    assert subprocess.run([sys.executable, "-c", code], check=False, timeout=120).returncode == 0
-
-
 # ------------------------------------------------------------------------------------------- simulation
 @needs_maniskill
-def test_reset_is_deterministic_in_the_seed_and_observations_have_the_documented_shapes(task):
-    """reset(seed=s) gives the same observation and privileged state every time, different seeds differ, the
-    cube starts at (-0.18, 0 +- 0.01) (eval) or within the demo perturbation, and obs / info / spaces follow the
-    more env contract."""
-    env = task.make_env("eval")
-    try:
-        obs, info = env.reset(seed=7)
-        s = obs["state"]
-        assert s.shape == (PG.OBS_DIM,) and s.dtype == np.float32
-        assert env.observation_space["state"].shape == (PG.OBS_DIM,)
-        assert env.action_space.shape == (4,)
-        assert set(info) >= {"is_success", "state"} and info["is_success"] is False
-        st = info["state"]
-        assert st.shape == (PG.STATE_DIM,) and st.dtype == np.float64
-        assert st[0] == pytest.approx(PG.CUBE_START[0], abs=1e-4)
-        assert abs(st[1]) <= 0.01 + 1e-4 and st[2] == pytest.approx(PG.CUBE_HALF_SIZE, abs=1e-3)
-        np.testing.assert_allclose(s[25:28], st[:3], atol=1e-5)
-        np.testing.assert_allclose(s[18:21], st[7:10], atol=1e-5)
-        obs2, info2 = env.reset(seed=7)
-        assert np.array_equal(obs2["state"], s) and np.array_equal(info2["state"], st)
-        obs3, _ = env.reset(seed=8)
-        assert not np.array_equal(obs3["state"], s)
-        a = np.array([0.1, -0.2, -0.3, -1.0], dtype=np.float32)
-        runs = []
-        for _ in range(2):
-            env.reset(seed=7)
-            runs.append(np.stack([env.step(a)[4]["state"] for _ in range(5)]))
-        assert np.array_equal(runs[0], runs[1])
-    finally:
-        env.close()
+def test_demo_resets_perturb_the_start_and_other_splits_are_refused(task):
+    """The demo split perturbs the cube's start within (+-0.005, +-0.01), differently per seed; an unknown split
+    is refused by name."""
     env = task.make_env("demo")
     try:
         starts = np.stack([env.reset(seed=s)[1]["state"][:2] for s in range(5)])
@@ -153,48 +102,3 @@ def test_the_pillars_block_the_cube_and_success_is_the_finish_line(task):
         assert terminated and info["is_success"] is True and info["goal_dist"] == 0.0
     finally:
         env.close()
-
-
-@needs_maniskill
-@pytest.mark.parametrize("mode", ["L", "LG", "RG", "R"])
-def test_expert_succeeds_on_every_route_with_the_right_geometry_mode(task, mode):
-    """The scripted pusher gets the cube across the finish line by the intended route within the step limit on
-    demo and eval seeds; demonstrations differ."""
-    from more_framework.eval.rollout import run_expert
-
-    eps = [run_expert(task, mode, seed=s, split=split) for s, split in [(0, "demo"), (1, "demo"), (2, "eval")]]
-    assert all(e.success for e in eps)
-    assert all(task.geometry_mode(e) == mode for e in eps)
-    assert all(len(e) <= task.max_episode_steps for e in eps)
-    ys = [PG.crossing_y(e.states[:, :2], x=PG.PILLAR_X) for e in eps]
-    assert all(abs(y - PG.ROUTE_Y[mode]) < 0.025 for y in ys), ys
-    assert len({round(float(e.actions[5, 0]), 4) for e in eps}) == len(eps)
-
-
-# --------------------------------------------------------------------------------------------- lavapipe
-@needs_maniskill
-@needs_lavapipe
-def test_rendering_through_lavapipe_leaves_the_physics_unchanged():
-    """With lavapipe the env renders RGB frames (pillars and finish line as visual shapes), and the states of
-    the same steps are bit-identical to the simulation without a renderer."""
-    from more_plugins.maniskill_tasks.task import PushPillarsTask
-
-    states = {}
-    for backend in ("cpu", "none"):
-        t = PushPillarsTask(render_backend=backend)
-        env = t.make_env("eval", render=backend == "cpu")
-        try:
-            obs, info = env.reset(seed=3)
-            expert = t.make_expert("LG", np.random.default_rng(3))
-            S = []
-            for _ in range(30):
-                obs, _, _, _, info = env.step(expert(obs, info))
-                S.append(info["state"])
-            states[backend] = np.stack(S)
-            if backend == "cpu":
-                frame = env.render()
-                assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
-                assert frame.std() > 5
-        finally:
-            env.close()
-    assert np.array_equal(states["cpu"], states["none"])
