@@ -48,6 +48,7 @@ class EnvSet:
         self.O, self.A, self.S = [[] for _ in range(n)], [[] for _ in range(n)], [[] for _ in range(n)]
         self.last: list = [None] * n
         self.success = [False] * n
+        self._pending: dict | None = None
 
     def reset(self) -> list[dict]:
         """Reset every environment to its seed; -> the first observations."""
@@ -74,6 +75,14 @@ class EnvSet:
                     self.success[i] = bool(info.get("is_success", False))
                     break
             out[i] = (new, done)
+        return out
+
+    # the same two-phase interface as WorkerEnvSet: in this process the step runs at send time
+    def send_step(self, chunks: dict[int, np.ndarray]) -> None:
+        self._pending = self.step_chunks(chunks)
+
+    def recv_step(self) -> dict[int, tuple[list[dict], bool]]:
+        out, self._pending = self._pending, None
         return out
 
     def episodes(self) -> list[Episode]:
@@ -271,15 +280,12 @@ class EnvGroup:
         """``chunks`` and the result are keyed by global environment index."""
         shares = [{i - a: c for i, c in chunks.items() if a <= i < b} for a, b in self.bounds]
         out: dict[int, tuple[list[dict], bool]] = {}
-        if isinstance(self.parts[0], WorkerEnvSet):
-            for p, share in zip(self.parts, shares):
-                if share:
-                    p.send_step(share)
-            for p, share, (a, _) in zip(self.parts, shares, self.bounds):
-                if share:
-                    out.update({a + i: r for i, r in p.recv_step().items()})
-        else:
-            out = self.parts[0].step_chunks(shares[0])
+        for p, share in zip(self.parts, shares):  # every worker steps at once ...
+            if share:
+                p.send_step(share)
+        for p, share, (a, _) in zip(self.parts, shares, self.bounds):  # ... then the results are gathered
+            if share:
+                out.update({a + i: r for i, r in p.recv_step().items()})
         return out
 
     def episodes(self) -> list[Episode]:
