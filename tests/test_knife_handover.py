@@ -178,7 +178,7 @@ def test_mode_is_decided_after_the_grasp(fast_task):
 
 
 def test_expert_recovers_from_a_missed_grasp(fast_task):
-    for style in (ExpertStyle(miss_across=0.02), ExpertStyle(miss_yaw=-0.4)):
+    for style in (ExpertStyle(miss_across=0.04), ExpertStyle(miss_yaw=-0.65)):
         env = fast_task.make_env("demo")
         expert = KnifeHandoverExpert("handle_first", style=style)
         _, info = env.reset(seed=3)
@@ -196,6 +196,39 @@ def test_expert_recovers_from_a_missed_grasp(fast_task):
                 break
         assert grasped_at_first_close is False
         assert closes >= 2 and info["is_success"] and info["grasp_attempts"] >= 2
+
+
+def test_closing_jaws_catch_an_offset_handle_and_centre_and_square_it(fast_task):
+    """A close 2.5 cm off the handle's centre line and turned 25 degrees still grasps (the fingers open to
+    4.5 cm either side), and the weld then holds the knife centred on the gripper's axis, squared to it, with
+    the offset along the knife kept; 3.5 cm off is a miss."""
+    for across, yaw_err, caught in [(0.025, 0.44, True), (-0.025, -0.44, True), (0.035, 0.0, False)]:
+        env = fast_task.make_env("eval")
+        expert = KnifeHandoverExpert("handle_first", style=ExpertStyle(across=across, yaw_err=yaw_err,
+                                                                       along=0.01))
+        _, info = env.reset(seed=5)
+        closed = False
+        for _ in range(fast_task.max_episode_steps):
+            a = expert(info["state"])
+            _, _, _, _, info = env.step(a)
+            if a[4] > 0 and not closed:
+                break
+            closed = a[4] > 0
+        assert info["grasped"] is caught, (across, yaw_err)
+        if not caught:
+            continue
+        st = info["state"]
+        u = st[G.BLADE_AXIS][:2] / np.linalg.norm(st[G.BLADE_AXIS][:2])
+        yaw = float(st[G.EE_YAW])
+        assert abs(float(np.dot(u, [np.cos(yaw), np.sin(yaw)]))) < 1e-6  # squared onto the gripper's y axis
+        grasp = st[G.KNIFE_POS][:2] + S.GRASP_LOCAL_X * u
+        r = env.unwrapped._cmd_pos[:2] - grasp
+        assert abs(float(r[0] * -u[1] + r[1] * u[0])) < 1e-6  # on the centre line
+        assert abs(abs(float(np.dot(r, u))) - 0.01) < 0.004  # the offset along the knife is kept
+        # and it stays so while the gripper lifts
+        for _ in range(3):
+            _, _, _, _, info = env.step(np.r_[env.unwrapped._cmd_pos + [0, 0, 0.03], yaw, 1.0].astype(np.float32))
+        assert info["grasped"] and info["state"][G.KNIFE_POS][2] > st[G.KNIFE_POS][2] + 0.05
 
 
 def test_random_actions_never_crash(task):

@@ -10,8 +10,11 @@ at most ``MAX_STEP_POS`` (m) and ``MAX_STEP_YAW`` (rad) per step, linearly over 
 Grasping: when the gripper *closes* (the grip command switches from open to closed), the knife is grasped if
 the grasp point is between the fingers: within ``GRASP_TOL_ALONG`` of the knife's grasp point along the knife,
 ``GRASP_TOL_ACROSS`` across it, ``GRASP_TOL_Z`` in height, and the knife axis within ``GRASP_TOL_YAW_DEG`` of
-the gripper's local y axis (across the closing direction). Then a weld holds the knife in its current pose
-relative to the gripper until the gripper opens. A missed close leaves the fingers shut on nothing (the
+the gripper's local y axis (across the closing direction). The tolerances are those of a parallel-jaw gripper:
+the fingers open to ``FINGER_OPEN`` either side of the centre line, so a handle (half width
+``HANDLE_HALF_WIDTH``) up to 3 cm off the centre line or turned up to 30 degrees is caught, and closing pushes it
+onto the centre line and squares it up (its offset along the knife is kept). Then a weld holds the knife in that
+pose relative to the gripper until the gripper opens. A missed close leaves the fingers shut on nothing (the
 opening goes to 0); only reopening and closing again can grasp.
 
 Observations (dict):
@@ -68,9 +71,9 @@ MAX_STEP_POS = 0.04
 MAX_STEP_YAW = 0.30
 
 GRASP_TOL_ALONG = 0.03
-GRASP_TOL_ACROSS = 0.012
+GRASP_TOL_ACROSS = 0.03    # < FINGER_OPEN - HANDLE_HALF_WIDTH (0.032): a finger does not land on it
 GRASP_TOL_Z = 0.012
-GRASP_TOL_YAW_DEG = 15.0
+GRASP_TOL_YAW_DEG = 30.0   # closing fingers square a handle turned this far
 
 
 def sample_reset(split: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,6 +116,7 @@ class KnifeHandoverEnv(gym.Env):
         self._hand_mocap = m.body_mocapid[m.body("hand").id]
         self._palm_site = m.site("palm").id
         self._knife_qadr = m.jnt_qposadr[m.joint("knife").id]
+        self._knife_dadr = m.jnt_dofadr[m.joint("knife").id]
         self._finger_qadr = [m.jnt_qposadr[m.joint(n).id] for n in ("finger_l", "finger_r")]
         self._weld = m.equality("grasp").id
         self._renderer = None
@@ -250,8 +254,28 @@ class KnifeHandoverEnv(gym.Env):
         return (along < GRASP_TOL_ALONG and across < GRASP_TOL_ACROSS and abs(r[2]) < GRASP_TOL_Z
                 and misalign < np.sin(np.radians(GRASP_TOL_YAW_DEG)))
 
+    def _centre_knife(self) -> None:
+        """What closing parallel jaws do to a caught handle: turn the knife flat onto the gripper's local y axis
+        (the nearer of its two directions) about the grasp point and push it onto the centre line; the offset
+        along the knife and the height are kept."""
+        mj, d = self._mj, self.data
+        u = d.xmat[self._knife_body].reshape(3, 3)[:, 0]
+        uh = u[:2] / max(np.linalg.norm(u[:2]), 1e-9)
+        y_axis = np.array([-np.sin(self._cmd_yaw), np.cos(self._cmd_yaw)])
+        new_u = y_axis if float(np.dot(uh, y_axis)) >= 0 else -y_axis
+        grasp = d.xpos[self._knife_body][:2] + S.GRASP_LOCAL_X * uh
+        along = float(np.dot(self._cmd_pos[:2] - grasp, uh))
+        origin = self._cmd_pos[:2] - along * new_u - S.GRASP_LOCAL_X * new_u
+        a = self._knife_qadr
+        d.qpos[a:a + 2] = origin
+        d.qpos[a + 3:a + 7] = G.yaw_quat(float(np.arctan2(new_u[1], new_u[0])))
+        d.qvel[self._knife_dadr:self._knife_dadr + 6] = 0.0
+        mj.mj_forward(self.model, d)
+
     def _weld_now(self) -> None:
-        """Switch the grasp weld on, keeping the knife's current pose relative to the gripper."""
+        """Centre the caught knife between the fingers and switch the grasp weld on, keeping that pose relative
+        to the gripper."""
+        self._centre_knife()
         mj, m, d = self._mj, self.model, self.data
         ee_body = m.body("ee").id
         R = d.xmat[ee_body].reshape(3, 3)

@@ -81,9 +81,9 @@ class ExpertStyle:
         miss, kind, size, sign = rng.random(), rng.random(), rng.uniform(0.0, 1.0), rng.choice([-1.0, 1.0])
         if miss < MISS_PROB:
             if kind < 0.5:
-                st.miss_across = float(sign * (0.018 + 0.012 * size))
+                st.miss_across = float(sign * (0.036 + 0.012 * size))  # beyond the 3 cm the jaws catch
             else:
-                st.miss_yaw = float(sign * (0.32 + 0.15 * size))
+                st.miss_yaw = float(sign * (0.60 + 0.15 * size))  # beyond the 30 degrees they square
         return st
 
 
