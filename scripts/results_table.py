@@ -73,6 +73,83 @@ PAPER_TAU = {"tau = 0.2": "80.3 / - | - / -", "tau = 0.5": "80.7 / - | - / -", "
              "tau = 1.0": "72.7 / - | - / -"}
 
 
+# ------------------------------------------------------------------------------------- ManiSkill3 tasks
+MS_BEGIN, MS_END = "<!-- generated:maniskill:begin -->", "<!-- generated:maniskill:end -->"
+NOPUB = "publish.enabled=false"
+WALL_ROWS = [
+    ("Original policy", "runs/push_wall_demos/report.json", "base",
+     f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}  (its base-policy rows)"),
+    ("MoRE (demos 30L + 30R, gamma 0.002)", "runs/push_wall_demos/report.json", "edited",
+     f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}"),
+    ("CPL", "runs/push_wall_compare/compare/compare.json", "compare:cpl",
+     f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"),
+    ("DynaGuide", "runs/push_wall_compare/compare/compare.json", "compare:dynaguide",
+     f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"),
+    ("Filtered-retrain ref.", ["runs/train/push_wall_dp_filtered_left/report.json",
+                               "runs/train/push_wall_dp_filtered_right/report.json"], "train",
+     "more train specs/train/push_wall_dp_base.yaml name=push_wall_dp_filtered_{left,right} keep_modes=[{left,right}] "
+     f"targets=[[{{left,right}}]] training.steps=8000 {NOPUB}"),
+]
+PAPER_WALL = {
+    "Original policy": "37.0 / 38.0 | 74.0 / 74.0",
+    "MoRE (demos 30L + 30R, gamma 0.002)": "80.7 / 80.7 | 80.7 / 80.7",
+    "CPL": "50.7 / 58.7 | 53.0 / 61.3",
+    "DynaGuide": "70.0 / 73.3 | 71.3 / 73.3",
+    "Filtered-retrain ref.": "78.0 / 80.0 | 78.0 / 80.0",
+}
+_ROUTES = ("L", "LG", "RG", "R")
+PILLARS_ROWS = [
+    ("Original policy", "runs/push_pillars_4to1/report.json", "base",
+     f"more apply specs/push_pillars.yaml name=push_pillars_4to1 {SEEDS} {NOPUB}  (its base-policy rows)"),
+    ("MoRE (demos 4 x 30, gamma 0.002)", "runs/push_pillars_4to1/report.json", "edited",
+     f"more apply specs/push_pillars.yaml name=push_pillars_4to1 {SEEDS} {NOPUB}"),
+    ("CPL", "runs/push_pillars_compare/compare/compare.json", "compare:cpl",
+     f"more compare specs/push_pillars.yaml name=push_pillars_compare {SEEDS} --methods cpl,dynaguide"),
+    ("DynaGuide", "runs/push_pillars_compare/compare/compare.json", "compare:dynaguide",
+     f"more compare specs/push_pillars.yaml name=push_pillars_compare {SEEDS} --methods cpl,dynaguide"),
+    ("Filtered-retrain ref.", [f"runs/train/push_pillars_dp_filtered_{m}/report.json" for m in _ROUTES], "train",
+     "more train specs/train/push_pillars_dp_base.yaml name=push_pillars_dp_filtered_{L,LG,RG,R} "
+     f"keep_modes=[{{L,LG,RG,R}}] targets=[[{{L,LG,RG,R}}]] training.steps=4000 {NOPUB}"),
+]
+PAPER_PILLARS = {
+    "Original policy": "21.5 / 54.0 | 86.0 / 86.0",
+    "MoRE (demos 4 x 30, gamma 0.002)": "72.3 / 96.0 | 80.7 / 99.3",
+    "CPL": "49.5 / 62.7 | 57.0 / 70.7",
+    "DynaGuide": "34.3 / 45.3 | 61.5 / 66.0",
+    "Filtered-retrain ref.": "72.5 / 98.0 | 75.0 / 98.0",
+}
+# the paper's Table 4 (its only multi-target Push-Pillars table) is for pi0.5: original -> MoRE SR, TCR
+PILLARS_MULTI = [
+    ("4 -> 1", "runs/push_pillars_4to1/report.json", f"more apply specs/push_pillars.yaml name=push_pillars_4to1 "
+     f"{SEEDS} {NOPUB}", "20.5 / 26.0 -> 59.0 / 74.0 | 82.0 -> 87.0 / 100.0"),
+    ("4 -> 2", "runs/push_pillars_4to2/report.json", "more apply specs/push_pillars.yaml name=push_pillars_4to2 "
+     f"'targets={{size: 2}}' {NOPUB}", "41.0 / 48.0 -> 70.3 / 76.0 | 82.0 -> 88.0 / 94.0"),
+    ("4 -> 3", "runs/push_pillars_4to3/report.json", "more apply specs/push_pillars.yaml name=push_pillars_4to3 "
+     f"'targets={{size: 3}}' {NOPUB}", "61.5 / 66.0 -> 72.0 / 76.0 | 82.0 -> 82.5 / 86.0"),
+]
+
+
+def multi_table(rows) -> str:
+    """The paper's Table 4 form: one line per mode change K -> |S|, original and MoRE, Avg / Max over the sets S."""
+    head = ("| mode change | sets S | original SR Avg / Max | original TCR | MoRE SR Avg / Max | MoRE TCR Avg / Max "
+            "| training seeds x rollouts | per set MoRE SR/TCR | paper (pi0.5) SR, original -> MoRE | paper (pi0.5) TCR, original -> MoRE |")
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, src, _, paper in rows:
+        r = _load(src)
+        if r is None:
+            lines.append(f"| {name} | not run | | | | | | | {paper} |")
+            continue
+        base = {t["label"]: (t["base"]["sr"], t["base"]["tcr"], t["base"]["n"]) for t in r["targets"]}
+        ed = {t["label"]: (t["edited"]["sr"], t["edited"]["tcr"], t["edited"]["n"]) for t in r["targets"]}
+        bsr, btcr, _, _ = _fmt(base)
+        esr, etcr, cells, n = _fmt(ed)
+        seeds = len(r["targets"][0]["edited"].get("per_seed", [])) or "?"
+        lines.append(f"| {name} | {len(ed)} | {bsr} | {btcr.split(' / ')[0]} | {esr} | {etcr} | {seeds} x 50 "
+                     f"| {cells} | {paper} |")
+    lines += ["", "Commands:", ""] + [f"- {name}: `{cmd}`" for name, _, cmd, _ in rows]
+    return "\n".join(lines)
+
+
 def _load(path):
     p = ROOT / path
     return json.loads(p.read_text()) if p.exists() else None
@@ -160,6 +237,14 @@ def main() -> int:
         END,
     ])
     replace_block(ROOT / "docs" / "results.md", BEGIN, END, block)
+    ms = "\n\n".join([
+        MS_BEGIN,
+        "### Push-Wall (Diffusion Policy, 2 -> 1, targets left and right)\n\n" + table(WALL_ROWS, PAPER_WALL),
+        "### Push-Pillars (Diffusion Policy, 4 -> 1, targets L, LG, RG, R)\n\n" + table(PILLARS_ROWS, PAPER_PILLARS),
+        "### Push-Pillars multi-target edits (Table 4 form, Diffusion Policy)\n\n" + multi_table(PILLARS_MULTI),
+        MS_END,
+    ])
+    replace_block(ROOT / "docs" / "results.md", MS_BEGIN, MS_END, ms, heading="## ManiSkill3 tasks (generated)\n\n")
     return 0
 
 

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Regenerate the Push-Wall and Push-Pillars rows of docs/results.md (hours on 2 CPU cores), then rewrite the tables.
+# Each command is independent: rerun a single one to refresh one row. ManiSkill evaluations step their
+# environments in worker processes (MORE_EVAL_WORKERS=1 keeps them in-process).
+# Filtered retrains keep the base recipe's epochs: 16000 steps x 128 over 60 (Push-Wall) or 120 (Push-Pillars)
+# demonstrations is 8000 over one side's 30, 4000 over one route's 30.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+M=.venv/bin/more
+SEEDS="eval.training_seeds=[0,1,2]"
+P="publish.enabled=false"
+$M apply specs/push_wall.yaml name=push_wall_demos $SEEDS $P
+$M apply specs/push_pillars.yaml name=push_pillars_4to1 $SEEDS $P
+$M apply specs/push_pillars.yaml name=push_pillars_4to2 'targets={size: 2}' $P
+$M apply specs/push_pillars.yaml name=push_pillars_4to3 'targets={size: 3}' $P
+for m in left right; do
+  $M train specs/train/push_wall_dp_base.yaml name=push_wall_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" \
+     training.steps=8000 $P
+done
+for m in L LG RG R; do
+  $M train specs/train/push_pillars_dp_base.yaml name=push_pillars_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" \
+     training.steps=4000 $P
+done
+$M compare specs/push_wall.yaml name=push_wall_compare $SEEDS --methods cpl,dynaguide
+$M compare specs/push_pillars.yaml name=push_pillars_compare $SEEDS --methods cpl,dynaguide
+.venv/bin/python scripts/results_table.py
