@@ -42,6 +42,7 @@ at ``HAND_NOMINAL`` plus a uniform offset within ``HAND_JITTER``; the gripper st
 
 from __future__ import annotations
 
+import os
 from typing import ClassVar
 
 import gymnasium as gym
@@ -96,6 +97,8 @@ class KnifeHandoverEnv(gym.Env):
     def __init__(self, split: str = "eval", render_mode: str | None = None, max_episode_steps: int = 100,
                  image_size: int = 64, wrist_camera: bool = True, observe_images: bool = True,
                  render_size: tuple[int, int] = (240, 320)):
+        if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+            os.environ["MUJOCO_GL"] = "egl"  # headless: render offscreen (read when mujoco is first imported)
         import mujoco
 
         if split not in RESETS:
