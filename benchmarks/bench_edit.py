@@ -21,11 +21,11 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from more_framework.data.editing import build_editing_data  # noqa: E402
+from more_framework.engine import load_editing_data  # noqa: E402
 from more_framework.eval.latency import compare_latency, count_flops, latency_ratio  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
-from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
-from more_framework.resolve import find_path, resolve_spec  # noqa: E402
+from more_framework.plugin_api.interfaces import MethodContext  # noqa: E402
+from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec  # noqa: E402
 
 
@@ -45,21 +45,17 @@ def main(argv: list[str]) -> int:
         return 2
     spec_path, target, name = argv
     os.environ.setdefault("MORE_PROGRESS", "0")
-    spec = load_spec(ROOT / spec_path, [f"targets=[[{target}]]"])
+    spec = load_spec(ROOT / spec_path, [f"targets=[[{target}]]", "method.name=more"])
     r = resolve_spec(spec)
     base = r.load_base()
-    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
-        from more_framework.engine import _generate_dataset
-
-        _generate_dataset(r, spec.data)
-    data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=0,
-                              dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
+    data = load_editing_data(r, spec, base)  # the engine's own steps, timed one by one
+    ctx = MethodContext(r, base, data, {})
 
     t0 = time.perf_counter()
-    clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=0)
+    r.method.prepare(ctx, 0)  # MoRE: feature caching + the mode classifier
     t_clf = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = edit_policy(base, r.extractor, clf.classifier, data, (target,), spec.edit, seed=0)
+    res = r.method.apply(ctx, (target,), 0)  # the gated edit
     t_edit = time.perf_counter() - t0
 
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))

@@ -74,13 +74,7 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
                   f"base {r.base_entry.ref if r.base_entry else r.base_path}")
     base = r.load_base()
     timing = {}
-    t = time.time()
-    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
-        _generate_dataset(r, spec.data)
-        timing["generate_demos_s"] = time.time() - t
-    data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=spec.seed,
-                              dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
-    timing["editing_data_s"] = time.time() - t
+    data = load_editing_data(r, spec, base, timing)
     console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
                   f"{data.summary['val_windows']} held-out windows")
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
@@ -97,6 +91,20 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
     base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing)
+
+
+def load_editing_data(r: Resolved, spec: EditSpec, base, timing: dict | None = None) -> EditingData:
+    """The spec's labeled editing data: its demonstrations (made by the task's experts first if the dataset is
+    missing) or closed-loop rollouts of ``base``; times go into ``timing``."""
+    timing = {} if timing is None else timing
+    t = time.time()
+    if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir():
+        _generate_dataset(r, spec.data)
+        timing["generate_demos_s"] = time.time() - t
+    data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=spec.seed,
+                              dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
+    timing["editing_data_s"] = time.time() - t
+    return data
 
 
 def _generate_dataset(r: Resolved, data_spec) -> None:
