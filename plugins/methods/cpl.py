@@ -4,6 +4,12 @@ Preference pairs are (desired-mode segment, undesired-mode segment) with the des
 segment by ``alpha * sum_t log pi(a_t | s_t)`` and minimises ``-log sigmoid(score+ - lambda * score-)``; lambda < 1 is
 the authors' conservative bias, and an optional BC term on the preferred data keeps the policy near the data.
 
+Scale of the BC term: a segment's score sums the surrogate over its windows and chunk elements (8 windows x a
+16 x 2 chunk = 256 terms on Push-T), while the BC loss is a per-element mean; the defaults (``alpha`` 0.1, ``bc_coeff`` 25 ~ 0.1 x
+256) weigh the two alike. Without the BC anchor (``bc_coeff=0``)
+the contrastive term alone either leaves the modes unchanged or, at larger step sizes, pushes the undesired
+segments' likelihood down until the policy no longer completes the task (docs/results.md).
+
 A diffusion policy has no tractable log-likelihood, so ``log pi`` is replaced by the Diffusion-DPO surrogate: the
 negative denoising error of the policy *relative to the frozen original policy*, both evaluated at the same
 diffusion step and noise (``-(||eps - eps_theta||^2 - ||eps - eps_ref||^2)``, summed over the chunk). Sharing the
@@ -71,7 +77,7 @@ class CPLMethod(EditMethod):
     kind = "edited"
 
     def __init__(self, steps: int | None = None, lr: float | None = None, pairs: int = 16, segment_length: int = 8,
-                 alpha: float = 1.0, bias: float = 0.5, bc_coeff: float = 0.0, weight_decay: float = 0.0,
+                 alpha: float = 0.1, bias: float = 0.5, bc_coeff: float = 25.0, weight_decay: float = 0.0,
                  val_every: int = 25, val_pairs: int = 64):
         if not 0 < bias <= 1:
             raise ValueError(f"bias (lambda) must be in (0, 1], got {bias}")
