@@ -27,8 +27,11 @@ PUSH_T_ROWS = [
      f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}"),
     ("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
      f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}"),
-    ("CPL", "runs/push_t_compare/compare/compare.json", "compare:cpl",
-     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide"),
+    ("CPL (alpha 0.1, BC 25: the defaults)", "runs/push_t_compare_cpl/compare/compare.json", "compare:cpl",
+     f"more compare specs/push_t.yaml name=push_t_compare_cpl {SEEDS} --methods cpl"),
+    ("CPL (alpha 1, no BC: the first defaults)", "runs/push_t_compare/compare/compare.json", "compare:cpl",
+     f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide "
+     "-o cpl.alpha=1 -o cpl.bc_coeff=0"),
     ("DynaGuide", "runs/push_t_compare/compare/compare.json", "compare:dynaguide",
      f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide"),
     ("Filtered-retrain ref.", ["runs/train/push_t_dp_filtered_left/report.json",
@@ -60,7 +63,8 @@ PAPER = {
     "MoRE (demos 40L + 56R, gamma 0.005 as in the paper)": "98.3 / 100.0 | 98.7 / 100.0",
     "MoRE (demos 40L + 56R, gamma 0.02: the spec)": "98.3 / 100.0 | 98.7 / 100.0",
     "MoRE (rollouts)": "88.0 / 98.0 | 88.0 / 98.0",
-    "CPL": "90.3 / 96.0 | 94.0 / 100.0",
+    "CPL (alpha 0.1, BC 25: the defaults)": "90.3 / 96.0 | 94.0 / 100.0",
+    "CPL (alpha 1, no BC: the first defaults)": "90.3 / 96.0 | 94.0 / 100.0",
     "DynaGuide": "49.7 / 52.7 | 100.0 / 100.0",
     "Filtered-retrain ref.": "100.0 / 100.0 | 100.0 / 100.0",
 }
