@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from .data.editing import EditingData, build_editing_data
-from .eval.latency import compare_latency, latency_ratio
+from .eval.latency import compare_latency, count_flops, latency_ratio
 from .eval.metrics import avg_max, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
 from .plugin_api.interfaces import EditMethod, MethodContext
@@ -121,8 +121,13 @@ def _generate_dataset(r: Resolved, data_spec) -> None:
 def _latency(base, policy, data: EditingData, repeats: int) -> dict:
     obs = data.val.batch(torch.arange(1))["obs"]
     lat = compare_latency({"base": base, "edited": policy}, obs, repeats=repeats)
-    return {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
-            "ratio": latency_ratio(lat), "cpu_ratio": latency_ratio(lat, clock="cpu"), "repeats": repeats}
+    out = {"base_ms": 1e3 * lat["base"]["median_s"], "edited_ms": 1e3 * lat["edited"]["median_s"],
+           "ratio": latency_ratio(lat), "cpu_ratio": latency_ratio(lat, clock="cpu"), "repeats": repeats}
+    try:  # the exact count of one action chunk: the machine-independent evidence of (zero) added cost
+        out["flops"] = {"base": count_flops(base, obs), "edited": count_flops(policy, obs)}
+    except RuntimeError as err:  # an inference path the counter cannot trace
+        out["flops"] = {"error": str(err)}
+    return out
 
 
 def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dict, training_seed: int) -> str:

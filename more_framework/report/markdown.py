@@ -51,6 +51,10 @@ def write_markdown(report: dict, path: Path) -> Path:
               + (f"(CPU time of the calls: {lat['cpu_ratio']:.3f}) " if "cpu_ratio" in lat else "")
               + "(median of per-round ratios; the edited checkpoint has the base policy's modules and inference "
               "path).", ""]
+        fl = lat.get("flops") or {}
+        if "base" in fl:
+            L += [f"FLOPs of one action chunk (batch 1, exact count): base {fl['base'] / 1e6:.2f} M, edited "
+                  f"{fl['edited'] / 1e6:.2f} M (ratio {fl['edited'] / max(fl['base'], 1):.3f}).", ""]
     if r.get("method") == "more":
         L += ["## Classifier and edit", "", "| training seed | classifier held-out acc | target | best edit step | "
               "held-out loss | edit wall s |", "|---|---|---|---|---|---|"]
