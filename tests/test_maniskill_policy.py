@@ -109,3 +109,22 @@ def test_a_failing_worker_is_reported():
 
     with pytest.raises(RuntimeError, match="environment worker: ValueError: unknown Push-Wall reset split"):
         EnvGroup(PushWallTask(render_backend="none"), [1, 2], split="nope", workers=2).reset()
+
+
+@pytest.mark.parametrize("labeler", ["geometry", "learned"])
+def test_push_wall_edit_from_rollouts_of_the_shipped_base(tmp_path, labeler):
+    """Editing data from closed-loop rollouts of the shipped Push-Wall base (zoo/push_wall/dp-base), labeled by
+    the geometry rule or by the learned labeler trained on 10 annotated demonstrations per side; both sides are
+    found among the rollouts and the edit runs through the engine."""
+    over = [f"output_dir={tmp_path / 'run'}", "data.count=12", "classifier.max_epochs=2", "classifier.feature_draws=1",
+            "edit.steps=2", "edit.val_every=2", "edit.batch_size=16", "eval.seeds=2", "eval.latency_repeats=2",
+            "eval.record_rerun=false", "publish.enabled=false", "targets=[[left]]"]
+    if labeler == "learned":
+        over += ["labeler.name=learned", f"labeler.options={{dataset: {ROOT / 'datasets/push_wall/demos'}}}"]
+    res = run_spec(load_spec(ROOT / "specs/push_wall_rollouts.yaml", over))
+    rep = json.loads(res.report_json.read_text())
+    eps = rep["editing_data"]["episodes"]
+    assert set(eps) == {"left", "right"} and all(n >= 2 for n in eps.values()) and sum(eps.values()) <= 12
+    assert rep["labeler"] == labeler
+    (t,) = rep["targets"]
+    assert t["edited"]["n"] == 2
