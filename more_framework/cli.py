@@ -21,7 +21,7 @@ app.add_typer(spec_app, name="spec")
 app.add_typer(zoo_app, name="zoo")
 
 #: the spec `more apply` runs when it is given none
-DEFAULT_SPEC = "specs/push_t.yaml"
+DEFAULT_SPEC = "specs/knife_handover.yaml"
 
 def _errors() -> tuple:
     """Exceptions that are the user's to act on: shown as one message, without a traceback."""

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +84,19 @@ def test_cli_prints_error_without_traceback(project_root):
     assert r.returncode == 2
     assert "edit.tau: Input should be greater than 0 (got 0)" in r.stderr
     assert "Traceback" not in r.stderr + r.stdout
+
+
+def test_every_shipped_spec_resolves_against_the_shipped_zoo():
+    """Each edit spec in specs/ validates and resolves: its plugins exist, its modes match the task's and its
+    base checkpoint is in the shipped zoo, and `more apply` without a spec runs the knife-handover spec."""
+    from more_framework.cli import DEFAULT_SPEC
+    from more_framework.resolve import resolve_spec
+
+    assert DEFAULT_SPEC == "specs/knife_handover.yaml"
+    root = Path(__file__).resolve().parent.parent
+    specs = sorted((root / "specs").glob("*.yaml"))
+    assert root / DEFAULT_SPEC in specs
+    for path in specs:
+        r = resolve_spec(load_spec(path), source=str(path))
+        assert r.base_entry is not None and r.base_path.is_dir(), path
+        assert set(load_spec(path).modes) <= set(r.task.modes), path
