@@ -133,6 +133,23 @@ PILLARS_MULTI = [
 ]
 
 
+KN_BEGIN, KN_END = "<!-- generated:knife:begin -->", "<!-- generated:knife:end -->"
+_KNIFE_T = "'targets=[[handle_first],[blade_first]]'"
+KNIFE_ROWS = [
+    ("Original policy", "runs/knife_3seeds/report.json", "base",
+     f"more apply specs/knife_handover.yaml name=knife_3seeds {SEEDS} {_KNIFE_T} {NOPUB}  (its base-policy rows)"),
+    ("MoRE (40 + 40 demos, gamma 0.005)", "runs/knife_3seeds/report.json", "edited",
+     f"more apply specs/knife_handover.yaml name=knife_3seeds {SEEDS} {_KNIFE_T} {NOPUB}"),
+    ("CPL (one training seed, handle-first)", "runs/knife_compare/compare/compare.json", "compare:cpl",
+     "more compare specs/knife_handover.yaml name=knife_compare --methods cpl"),
+]
+# the paper's knife handover is on a real Franka (20 rollouts per target); ours is the MuJoCo scene, 50 per target
+PAPER_KNIFE = {
+    "Original policy": "45.0 / 50.0 | 90.0 / 90.0",
+    "MoRE (40 + 40 demos, gamma 0.005)": "70.0 / 80.0 | 85.0 / 95.0",
+}
+
+
 def multi_table(rows) -> str:
     """The paper's Table 4 form: one line per mode change K -> |S|, original and MoRE, Avg / Max over the sets S."""
     head = ("| mode change | sets S | original SR Avg / Max | original TCR | MoRE SR Avg / Max | MoRE TCR Avg / Max "
@@ -249,6 +266,13 @@ def main() -> int:
         MS_END,
     ])
     replace_block(ROOT / "docs" / "results.md", MS_BEGIN, MS_END, ms, heading="## ManiSkill3 tasks (generated)\n\n")
+    kn = "\n\n".join([
+        KN_BEGIN,
+        "### Knife handover (π0.5-architecture VLA, 2 -> 1, targets handle-first and blade-first)\n\n"
+        + table(KNIFE_ROWS, PAPER_KNIFE, "paper (real robot)"),
+        KN_END,
+    ])
+    replace_block(ROOT / "docs" / "results.md", KN_BEGIN, KN_END, kn, heading="## Knife handover (generated)\n\n")
     return 0
 
 
