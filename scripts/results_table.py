@@ -85,8 +85,8 @@ WALL_ROWS = [
      f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}  (its base-policy rows)"),
     ("MoRE (demos 30L + 30R, gamma 0.002)", "runs/push_wall_demos/report.json", "edited",
      f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}"),
-    ("CPL", "runs/push_wall_compare/compare/compare.json", "compare:cpl",
-     f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"),
+    ("CPL (1 training seed)", "runs/push_wall_compare_cpl/compare/compare.json", "compare:cpl",
+     "more compare specs/push_wall.yaml name=push_wall_compare_cpl --methods cpl"),
     ("DynaGuide", "runs/push_wall_compare/compare/compare.json", "compare:dynaguide",
      f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"),
     ("Filtered-retrain ref.", ["runs/train/push_wall_dp_filtered_left/report.json",
@@ -97,7 +97,7 @@ WALL_ROWS = [
 PAPER_WALL = {
     "Original policy": "37.0 / 38.0 | 74.0 / 74.0",
     "MoRE (demos 30L + 30R, gamma 0.002)": "80.7 / 80.7 | 80.7 / 80.7",
-    "CPL": "50.7 / 58.7 | 53.0 / 61.3",
+    "CPL (1 training seed)": "50.7 / 58.7 | 53.0 / 61.3",
     "DynaGuide": "70.0 / 73.3 | 71.3 / 73.3",
     "Filtered-retrain ref.": "78.0 / 80.0 | 78.0 / 80.0",
 }
