@@ -243,13 +243,16 @@ class KnifeHandoverEnv(gym.Env):
         self.data.mocap_pos[self._ee_mocap] = pos
         self.data.mocap_quat[self._ee_mocap] = G.yaw_quat(yaw)
 
-    def _grasp_ok(self) -> bool:
-        """Is the knife's grasp point between the closing fingers (the tolerances of the module docstring)?"""
+    def _grasp_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """-> (the knife's horizontal axis, the gripper's offset from the knife's grasp point)."""
         d = self.data
         u = d.xmat[self._knife_body].reshape(3, 3)[:, 0]
-        grasp = d.xpos[self._knife_body] + S.GRASP_LOCAL_X * u
-        r = self._cmd_pos - grasp
-        uh = u[:2] / max(np.linalg.norm(u[:2]), 1e-9)
+        r = self._cmd_pos - (d.xpos[self._knife_body] + S.GRASP_LOCAL_X * u)
+        return u[:2] / max(np.linalg.norm(u[:2]), 1e-9), r
+
+    def _grasp_ok(self) -> bool:
+        """Is the knife's grasp point between the closing fingers (the tolerances of the module docstring)?"""
+        uh, r = self._grasp_frame()
         along = abs(float(np.dot(r[:2], uh)))
         across = abs(float(r[0] * -uh[1] + r[1] * uh[0]))
         closing_dir = np.array([np.cos(self._cmd_yaw), np.sin(self._cmd_yaw)])
@@ -262,12 +265,10 @@ class KnifeHandoverEnv(gym.Env):
         (the nearer of its two directions) about the grasp point and push it onto the centre line; the offset
         along the knife and the height are kept."""
         mj, d = self._mj, self.data
-        u = d.xmat[self._knife_body].reshape(3, 3)[:, 0]
-        uh = u[:2] / max(np.linalg.norm(u[:2]), 1e-9)
+        uh, r = self._grasp_frame()
         y_axis = np.array([-np.sin(self._cmd_yaw), np.cos(self._cmd_yaw)])
         new_u = y_axis if float(np.dot(uh, y_axis)) >= 0 else -y_axis
-        grasp = d.xpos[self._knife_body][:2] + S.GRASP_LOCAL_X * uh
-        along = float(np.dot(self._cmd_pos[:2] - grasp, uh))
+        along = float(np.dot(r[:2], uh))
         origin = self._cmd_pos[:2] - along * new_u - S.GRASP_LOCAL_X * new_u
         a = self._knife_qadr
         d.qpos[a:a + 2] = origin
