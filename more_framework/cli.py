@@ -6,7 +6,6 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.table import Table
@@ -45,8 +44,8 @@ def _default_spec() -> Path:
 
 @app.command()
 def apply(
-    spec: Optional[str] = typer.Argument(None, help=f"edit spec (YAML); default: {DEFAULT_SPEC}"),
-    overrides: Optional[list[str]] = typer.Argument(None, help="key.path=value overrides"),
+    spec: str | None = typer.Argument(None, help=f"edit spec (YAML); default: {DEFAULT_SPEC}"),
+    overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides"),
 ):
     """Run a MoRE edit: classifier -> gated edit -> closed-loop evaluation -> zoo + report."""
     from .engine import run_spec
@@ -88,11 +87,11 @@ def _print_summary(report: dict) -> None:
 @app.command()
 def compare(
     spec: str = typer.Argument(..., help="edit spec (YAML): task, base policy, data, targets, evaluation"),
-    overrides: Optional[list[str]] = typer.Argument(None, help="key.path=value overrides"),
+    overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides"),
     methods: str = typer.Option("more,cpl,dynaguide", help="comma-separated method plugins"),
     publish: bool = typer.Option(False, help="publish edited policies to the zoo"),
-    option: Optional[list[str]] = typer.Option(None, "--option", "-o",
-                                               help="METHOD.KEY=VALUE method option, repeatable (YAML values)"),
+    option: list[str] | None = typer.Option(None, "--option", "-o",
+                                            help="METHOD.KEY=VALUE method option, repeatable (YAML values)"),
 ):
     """Run several edit methods on the same data and seeds; one table (SR/TCR, latency, edit time) + plot."""
     import yaml
@@ -128,7 +127,7 @@ def compare(
 @app.command()
 def train(
     spec: str = typer.Argument(..., help="training spec (YAML)"),
-    overrides: Optional[list[str]] = typer.Argument(None, help="key.path=value overrides"),
+    overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides"),
 ):
     """Train a policy from demonstrations (a base policy, or a filtered-retrain reference with keep_modes)."""
     from .spec.loader import load_yaml_model
@@ -187,7 +186,7 @@ def plugins():
 
 
 @spec_app.command("validate")
-def spec_validate(spec: str, overrides: Optional[list[str]] = typer.Argument(None)):
+def spec_validate(spec: str, overrides: list[str] | None = typer.Argument(None)):
     """Check a spec: schema, plugins, modes, base checkpoint, data (no work is done)."""
     from .resolve import resolve_spec
     from .spec.loader import load_spec
@@ -210,7 +209,7 @@ def spec_schema():
     print(json.dumps(EditSpec.model_json_schema(), indent=2))
 
 
-def _zoo(root: Optional[str]):
+def _zoo(root: str | None):
     from .resolve import find_path
     from .zoo.store import ZooStore
 
@@ -218,7 +217,7 @@ def _zoo(root: Optional[str]):
 
 
 @zoo_app.command("list")
-def zoo_list(zoo: Optional[str] = typer.Option(None, help="zoo root (default ./zoo or $MORE_ZOO)")):
+def zoo_list(zoo: str | None = typer.Option(None, help="zoo root (default ./zoo or $MORE_ZOO)")):
     """List zoo entries."""
     store = _zoo(zoo)
     t = Table(title=f"zoo {store.root}")
@@ -236,7 +235,7 @@ def zoo_list(zoo: Optional[str] = typer.Option(None, help="zoo root (default ./z
 
 
 @zoo_app.command("show")
-def zoo_show(ref: str, zoo: Optional[str] = typer.Option(None)):
+def zoo_show(ref: str, zoo: str | None = typer.Option(None)):
     """Show an entry's provenance (after verifying its checksums)."""
     try:
         e = _zoo(zoo).resolve(ref)
@@ -247,7 +246,7 @@ def zoo_show(ref: str, zoo: Optional[str] = typer.Option(None)):
 
 
 @zoo_app.command("fetch")
-def zoo_fetch(ref: str, dest: Path, zoo: Optional[str] = typer.Option(None)):
+def zoo_fetch(ref: str, dest: Path, zoo: str | None = typer.Option(None)):
     """Export a verified entry to DEST, ready to deploy with its backbone alone."""
     try:
         d = _zoo(zoo).fetch(ref, dest)

@@ -13,10 +13,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from .engine import MethodRun, prepare, run_method  # noqa: E402
+from .plugin_api.manager import default_registry  # noqa: E402
 from .progress import console  # noqa: E402
 from .report.plots import plot_rollouts  # noqa: E402
 from .resolve import create_method  # noqa: E402
-from .plugin_api.manager import default_registry  # noqa: E402
 from .spec.schema import EditSpec, target_label  # noqa: E402
 
 

@@ -20,10 +20,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from doc_blocks import replace_block  # noqa: E402  (scripts/ is on sys.path when run as a script)
+
 from more_framework.data.episodes import load_episodes  # noqa: E402
 from more_framework.plugin_api.manager import default_registry  # noqa: E402
-
-from doc_blocks import replace_block  # noqa: E402  (scripts/ is on sys.path when run as a script)
 
 BEGIN, END = "<!-- generated:labeler:begin -->", "<!-- generated:labeler:end -->"
 DATASETS = {"push_t": "datasets/push_t/demos", "push_wall": "datasets/push_wall/demos",

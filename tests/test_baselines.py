@@ -1,15 +1,19 @@
-"""The baselines: CPL's loss (with the conservative bias) and surrogate, DynaGuide's guidance on a tiny problem."""
+"""The baselines: CPL's loss (with the conservative bias) and surrogate, DynaGuide's guidance on a tiny problem
+(DDIM on a Diffusion Policy, Euler flow matching on a tiny π0.5)."""
 
 import copy
 import math
 
 import pytest
 import torch
+from test_more_synthetic import H, make_windows, train_bimodal_policy, up_fraction
+from test_pi05 import make_obs, randomize
+from torch import nn
 
 from more_plugins.methods.cpl import cpl_loss, relative_log_likelihood
-from more_plugins.methods.dynaguide import DynaGuidePolicy, DynamicsModel, guidance_metric
-
-from test_more_synthetic import H, make_windows, train_bimodal_policy, up_fraction
+from more_plugins.methods.dynaguide import DynaGuidePolicy, DynamicsModel, FlowDynaGuidePolicy, guidance_metric
+from more_plugins.pi05.config import Pi05Config
+from more_plugins.pi05.policy import Pi05Policy
 
 
 def test_cpl_loss_hand_computed_with_bias():
@@ -84,3 +88,34 @@ def test_dynaguide_guidance_steers_sampling_toward_the_desired_outcome(bimodal):
         assert achieved > max(0.8, (unguided if desired == "up" else 1 - unguided) + 0.2)
     # guidance changes inference only: the wrapped policy's weights are untouched, and it costs more calls
     assert steered.editable_parameters() == []
+
+
+class _FirstActionMean(nn.Module):
+    """Stand-in dynamics model: the predicted outcome is the chunk's mean first action (normalised)."""
+
+    def forward(self, cond, action):
+        assert cond.shape == (action.shape[0], Pi05Config.tiny().width)  # the mean prefix feature
+        return action[..., 0].mean(dim=1, keepdim=True)
+
+
+def test_flow_dynaguide_steers_pi05_sampling_toward_the_desired_outcome():
+    torch.manual_seed(0)
+    policy = randomize(Pi05Policy(Pi05Config.tiny())).eval()
+    c = policy.config
+    obs = make_obs(b=6)
+    noise = torch.randn(6, c.chunk_size, c.max_action_dim, generator=torch.Generator().manual_seed(1))
+    up, down = torch.tensor([[1.0]]), torch.tensor([[-1.0]])
+
+    def sample(pos, neg, scale, iterations):
+        steered = FlowDynaGuidePolicy(policy, _FirstActionMean(), pos, neg, scale, alpha=0.5, iterations=iterations)
+        a = steered.sample_actions(obs, generator=torch.Generator().manual_seed(2), noise=noise)
+        return policy.action_normalizer.normalize(a)[..., 0].mean(dim=1)
+
+    # without guidance (scale 0, one iteration) it is exactly the base policy's Euler sampler on the same noise
+    plain = sample(up, down, 0.0, 1)
+    base = policy.action_normalizer.normalize(policy.sample_actions(obs, noise=noise))[..., 0].mean(dim=1)
+    torch.testing.assert_close(plain, base, atol=1e-5, rtol=1e-5)
+    # guidance brings every sample's outcome to the desired example (+1 or -1), wherever the unguided one was
+    toward_up, toward_down = sample(up, down, 10.0, 2), sample(down, up, 10.0, 2)
+    assert plain.min() < -0.5 and plain.max() > 0.5  # the unguided outcomes spread over both signs
+    assert torch.all(toward_up > 0.8) and torch.all(toward_down < -0.8)

@@ -13,9 +13,7 @@ from more_framework.data.demos import generate_demos
 from more_framework.data.episodes import save_episodes
 from more_framework.engine import run_spec
 from more_framework.eval.latency import count_flops
-from more_framework.spec.loader import load_spec, load_yaml_model
-from more_framework.spec.train_schema import TrainSpec
-from more_framework.training.run import run_training
+from more_framework.spec.loader import load_spec
 from more_framework.zoo.store import ZooStore
 from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
 from more_plugins.push_t.task import PushTTask
@@ -25,16 +23,14 @@ TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
+def workspace(tmp_path_factory, train_tiny_base):
     ws = tmp_path_factory.mktemp("ws")
     task = PushTTask()
     eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
     save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
-    spec = load_yaml_model(ROOT / "specs/train/push_t_dp_base.yaml", TrainSpec, [
-        f"zoo={ws / 'zoo'}", f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
-        "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2", "task.options.max_episode_steps=24",
-        f"state_dir={ws / 'train_state'}", f"output_dir={ws / 'train'}"])
-    report = run_training(spec)
+    report = train_tiny_base(
+        "push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
+        "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2", "task.options.max_episode_steps=24")
     return ws, report
 
 
@@ -49,7 +45,7 @@ def test_more_train_publishes_a_base_policy_with_provenance(workspace):
     assert prov["training"]["steps"] == 60
     assert set(prov["metrics"]["targets"]) == {"left", "right"}
     # a snapshot was written for resuming
-    assert (ws / "train_state" / "state.safetensors").exists()
+    assert (ws / "push_t_dp_base" / "state" / "state.safetensors").exists()
 
 
 def test_tiny_edit_end_to_end(workspace):

@@ -16,9 +16,7 @@ pytest.importorskip("mujoco")
 from more_framework.data.demos import generate_demos
 from more_framework.data.episodes import save_episodes
 from more_framework.engine import run_spec
-from more_framework.spec.loader import load_spec, load_yaml_model
-from more_framework.spec.train_schema import TrainSpec
-from more_framework.training.run import run_training
+from more_framework.spec.loader import load_spec
 from more_framework.zoo.store import ZooStore
 from more_plugins.knife_handover.task import KnifeHandoverTask
 
@@ -32,16 +30,16 @@ STEPS = 20  # episode step limit here: a few chunks, not a whole handover
 
 
 @pytest.fixture(scope="module")
-def ws(tmp_path_factory):
+def ws(tmp_path_factory, train_tiny_base):
     ws = tmp_path_factory.mktemp("knife")
     task = KnifeHandoverTask()
     eps, _ = generate_demos(task, {"handle_first": 3, "blade_first": 3}, seed=0)
     save_episodes(eps, ws / "demos", task="knife_handover", modes=list(task.modes), info={})
-    spec = load_yaml_model(ROOT / "specs/train/knife_handover_pi05_base.yaml", TrainSpec, [
-        f"zoo={ws / 'zoo'}", f"dataset={ws / 'demos'}", f"backbone.config={TINY}", "training.steps=6",
+    report = train_tiny_base(
+        "knife_handover_pi05_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY}", "training.steps=6",
         "training.batch_size=4", "training.warmup_steps=2", "training.checkpoint_every=6", "eval.seeds=2",
-        f"task.options.max_episode_steps={STEPS}", f"state_dir={ws / 'state'}", f"output_dir={ws / 'train'}"])
-    return ws, run_training(spec)
+        f"task.options.max_episode_steps={STEPS}")
+    return ws, report
 
 
 def test_more_train_publishes_a_tiny_vla_base(ws):
@@ -83,3 +81,22 @@ def test_knife_handover_spec_edits_the_vla_end_to_end(ws):
     vision = [k for k in b if "vision" in k or "siglip" in k]
     assert vision and all((b[k] == n[k]).all() for k in vision)
     assert any(not (b[k] == n[k]).all() for k in b if k not in vision)
+
+
+def test_compare_runs_cpl_and_dynaguide_on_the_vla(ws):
+    """The baselines on the π0.5 backbone: CPL's flow-matching surrogate and DynaGuide's guided Euler sampler."""
+    from more_framework.compare import compare_methods
+
+    ws, _ = ws
+    spec = load_spec(ROOT / "specs/knife_handover.yaml", [
+        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "edit.steps=2", "edit.val_every=2",
+        "edit.batch_size=4", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
+        f"task.options.max_episode_steps={STEPS}", f"output_dir={ws / 'compare'}"])
+    rep = compare_methods(spec, ["cpl", "dynaguide"], method_options={
+        "cpl": {"val_every": 2, "pairs": 2}, "dynaguide": {"train_steps": 20, "iterations": 2}})
+    rows = {r["method"]: r for r in rep["rows"]}
+    assert rows["cpl"]["kind"] == "edited" and rows["dynaguide"]["kind"] == "steered"
+    for name in ("cpl", "dynaguide"):
+        assert rows[name]["per_target"]["handle_first"]["n"] == 2
+    # two expert passes and a dynamics-model gradient per Euler step: slower than the base VLA
+    assert rows["dynaguide"]["latency_ratio"] > 1.2

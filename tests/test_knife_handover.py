@@ -9,15 +9,14 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from more_framework.data.demos import generate_demos
+from more_framework.data.text import decode_instruction
+from more_framework.eval.rollout import run_expert
 from more_plugins.knife_handover import env as E
 from more_plugins.knife_handover import geometry as G
 from more_plugins.knife_handover import scene as S
 from more_plugins.knife_handover.expert import ExpertStyle, KnifeHandoverExpert
 from more_plugins.knife_handover.task import KnifeHandoverTask
-
-from more_framework.data.demos import generate_demos
-from more_framework.data.text import decode_instruction
-from more_framework.eval.rollout import run_expert
 
 
 @pytest.fixture(scope="module")

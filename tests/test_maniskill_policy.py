@@ -10,32 +10,23 @@ import pytest
 
 from more_framework.engine import run_spec
 from more_framework.eval.rollout import rollout_policy
-from more_framework.spec.loader import load_spec, load_yaml_model
-from more_framework.spec.train_schema import TrainSpec
-from more_framework.training.run import run_training
+from more_framework.spec.loader import load_spec
 from more_framework.zoo.store import ZooStore
 from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
-from more_plugins.maniskill_tasks.push_wall_env import maniskill_available
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
 STEPS = 24  # episode step limit in these tests: a few policy chunks
 
-pytestmark = pytest.mark.skipif(not maniskill_available(), reason="needs mani-skill (the test extra)")
-
-
-def _train_tiny(task: str, ws: Path) -> dict:
-    spec = load_yaml_model(ROOT / f"specs/train/{task}_dp_base.yaml", TrainSpec, [
-        f"zoo={ws / 'zoo'}", f"backbone.config={TINY_DP}", "training.steps=30", "training.warmup_steps=5",
-        "training.checkpoint_every=30", "eval.seeds=2", f"task.options.max_episode_steps={STEPS}",
-        f"state_dir={ws / task / 'state'}", f"output_dir={ws / task / 'train'}"])
-    return run_training(spec)
+pytestmark = pytest.mark.maniskill
 
 
 @pytest.fixture(scope="module")
-def zoo(tmp_path_factory):
+def zoo(tmp_path_factory, train_tiny_base):
     ws = tmp_path_factory.mktemp("maniskill")
-    reports = {t: _train_tiny(t, ws) for t in ("push_wall", "push_pillars")}
+    tiny = (f"backbone.config={TINY_DP}", "training.steps=30", "training.warmup_steps=5", "training.checkpoint_every=30",
+            "eval.seeds=2", f"task.options.max_episode_steps={STEPS}")
+    reports = {t: train_tiny_base(f"{t}_dp_base", ws, *tiny) for t in ("push_wall", "push_pillars")}
     return ws, reports
 
 
@@ -103,9 +94,8 @@ def test_rollouts_in_worker_processes_equal_rollouts_in_process(zoo):
 
 
 def test_a_failing_worker_is_reported():
-    from more_plugins.maniskill_tasks.task import PushWallTask
-
     from more_framework.eval.env_workers import EnvGroup
+    from more_plugins.maniskill_tasks.task import PushWallTask
 
     with pytest.raises(RuntimeError, match="environment worker: ValueError: unknown Push-Wall reset split"):
         EnvGroup(PushWallTask(render_backend="none"), [1, 2], split="nope", workers=2).reset()

@@ -6,11 +6,8 @@ The simulation tests need ``mani-skill`` (skipped without it)."""
 
 import numpy as np
 import pytest
-from more_plugins.maniskill_tasks import pillars_geometry as PG
 
-needs_maniskill = pytest.mark.skipif(
-    not all(__import__("importlib").util.find_spec(m) for m in ("mani_skill", "sapien")),
-    reason="mani-skill is not installed (pip install -c constraints/cpu.txt mani-skill==3.0.1)")
+from more_plugins.maniskill_tasks import pillars_geometry as PG
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +54,7 @@ def test_route_rule_reads_the_first_crossing_of_the_pillar_line_by_intervals():
 
 
 # ------------------------------------------------------------------------------------------- simulation
-@needs_maniskill
+@pytest.mark.maniskill
 def test_demo_resets_perturb_the_start_and_other_splits_are_refused(task):
     """The demo split perturbs the cube's start within (+-0.005, +-0.01), differently per seed; an unknown split
     is refused by name."""
@@ -72,7 +69,7 @@ def test_demo_resets_perturb_the_start_and_other_splits_are_refused(task):
         task.make_env("train")
 
 
-@needs_maniskill
+@pytest.mark.maniskill
 def test_the_pillars_block_the_cube_and_success_is_the_finish_line(task):
     """A cube pushed straight at the centre pillar stops against it (until the pusher gives up the push);
     a cube put down just beyond the finish line succeeds (and ends the episode), one just before it does not."""

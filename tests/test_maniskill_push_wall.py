@@ -3,6 +3,7 @@ rendering) is tested in test_maniskill_tasks.py."""
 
 import numpy as np
 import pytest
+
 from more_plugins.maniskill_tasks import geometry as G
 
 

@@ -13,15 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from more_plugins.maniskill_tasks import geometry as WG
 from more_plugins.maniskill_tasks import pillars_geometry as PG
 from more_plugins.maniskill_tasks.vulkan import lavapipe_env_file, lavapipe_installed
 
 ROOT = Path(__file__).resolve().parents[1]
 
-needs_maniskill = pytest.mark.skipif(
-    not all(__import__("importlib").util.find_spec(m) for m in ("mani_skill", "sapien")),
-    reason="mani-skill is not installed (pip install -c constraints/cpu.txt mani-skill==3.0.1)")
 needs_lavapipe = pytest.mark.skipif(
     not lavapipe_installed(),
     reason=f"no lavapipe env file at {lavapipe_env_file()} (run: bash scripts/setup_lavapipe.sh)")
@@ -51,9 +49,8 @@ def task_name(request):
 def test_plugin_registers_both_tasks_without_importing_maniskill():
     """Both tasks are found through the plugin hook by name, with their modes and options, and creating them
     does not pull in the simulator."""
-    from more_plugins.maniskill_tasks import plugin
-
     from more_framework.plugin_api.manager import Registry
+    from more_plugins.maniskill_tasks import plugin
 
     reg = Registry(load_entry_points=False, extra_plugins=[plugin])
     for name, (cls, _, modes, _) in TASKS.items():
@@ -79,7 +76,7 @@ def test_lavapipe_install_is_complete_and_a_rerun_is_a_quick_no_op():
 
 
 # ------------------------------------------------------------------------------------------- simulation
-@needs_maniskill
+@pytest.mark.maniskill
 def test_reset_is_deterministic_in_the_seed_and_observations_have_the_documented_shapes(task_name):
     """reset(seed=s) gives the same observation and privileged state every time, different seeds differ, the
     cube starts at the task's start (+- 0.01 in y), and obs / info / spaces follow the more env contract; the
@@ -113,7 +110,7 @@ def test_reset_is_deterministic_in_the_seed_and_observations_have_the_documented
         env.close()
 
 
-@needs_maniskill
+@pytest.mark.maniskill
 @pytest.mark.parametrize("task_name,mode", TASK_MODES)
 def test_expert_succeeds_on_every_mode_with_the_right_geometry_mode(task_name, mode):
     """The scripted pusher completes the task by the intended side / route within the step limit on demo and
@@ -130,7 +127,7 @@ def test_expert_succeeds_on_every_mode_with_the_right_geometry_mode(task_name, m
     assert len({round(float(e.actions[5, 0]), 4) for e in eps}) == len(eps)
 
 
-@needs_maniskill
+@pytest.mark.maniskill
 @needs_lavapipe
 def test_rendering_through_lavapipe_leaves_the_physics_unchanged(task_name):
     """With lavapipe the env renders RGB frames, and the states of the same steps are bit-identical to the

@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import save_file
+
+from more_framework.data.text import encode_instruction
 from more_plugins.pi05 import checkpoint_io as io
 from more_plugins.pi05.attention import MASK_VALUE, block_attention_mask, grouped_attention, mask_to_bias
 from more_plugins.pi05.backbone import Pi05Backbone
@@ -19,9 +22,6 @@ from more_plugins.pi05.policy import Pi05Policy
 from more_plugins.pi05.preprocess import preprocess_images
 from more_plugins.pi05.rope import apply_rope, rope_cos_sin
 from more_plugins.pi05.tokenizer import ByteTokenizer, discretize_state, pi05_prompt
-from safetensors.torch import save_file
-
-from more_framework.data.text import encode_instruction
 
 # the tiny architecture, as config overrides for loading foreign layouts (their configs name real variants)
 TINY_ARCH = {k: v for k, v in Pi05Config.tiny().to_dict().items()

@@ -30,7 +30,7 @@ class Windows:
         return {"obs": {k: v[idx] for k, v in self.obs.items()}, "action": self.action[idx],
                 "mode": self.mode[idx], "episode": self.episode[idx], "step": self.step[idx]}
 
-    def subset(self, mask) -> "Windows":
+    def subset(self, mask) -> Windows:
         m = torch.as_tensor(mask)
         return Windows({k: v[m] for k, v in self.obs.items()}, self.action[m], self.episode[m],
                        self.step[m], self.mode[m])

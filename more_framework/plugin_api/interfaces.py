@@ -149,12 +149,12 @@ class EditMethod(ABC):
     #: backbones it works with; empty means any backbone
     supported_backbones: ClassVar[tuple[str, ...]] = ()
 
-    def prepare(self, ctx: "MethodContext", seed: int) -> dict:
+    def prepare(self, ctx: MethodContext, seed: int) -> dict:
         """Target-independent work for one training seed; returns information for the report."""
         return {}
 
     @abstractmethod
-    def apply(self, ctx: "MethodContext", target: tuple[str, ...], seed: int) -> "MethodOutput":
+    def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
         """The policy for desired set ``target``."""
 
 

@@ -37,7 +37,7 @@ class TrainRecipe:
     log_every: int = 500
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainRecipe":
+    def from_dict(cls, d: dict) -> TrainRecipe:
         d = dict(d)
         if "betas" in d:
             d["betas"] = tuple(d["betas"])

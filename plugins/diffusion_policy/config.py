@@ -55,7 +55,7 @@ class DiffusionPolicyConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "DiffusionPolicyConfig":
+    def from_dict(cls, d: dict) -> DiffusionPolicyConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:

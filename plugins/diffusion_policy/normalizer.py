@@ -14,7 +14,7 @@ class RangeNormalizer(nn.Module):
         self.eps = eps
 
     @torch.no_grad()
-    def fit(self, data: torch.Tensor) -> "RangeNormalizer":
+    def fit(self, data: torch.Tensor) -> RangeNormalizer:
         flat = data.reshape(-1, data.shape[-1]).float()
         low, high = flat.min(0).values, flat.max(0).values
         # a constant dimension maps to 0 instead of dividing by zero

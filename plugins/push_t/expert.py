@@ -42,7 +42,7 @@ class ExpertStyle:
     switch_cost: float = 0.02
 
     @classmethod
-    def sample(cls, mode: str, rng: np.random.Generator) -> "ExpertStyle":
+    def sample(cls, mode: str, rng: np.random.Generator) -> ExpertStyle:
         side = -1.0 if mode == "left" else 1.0
         return cls(
             side=side,

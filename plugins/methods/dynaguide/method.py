@@ -1,0 +1,131 @@
+"""The ``dynaguide`` method plugin: inference-time steering by a learned dynamics model (Du et al., DynaGuide).
+
+* A dynamics model ``h(c_t, a) -> predicted final state of the episode`` (the backbone's normalised state) is
+  trained on the editing data. Its action input is noised at a random level of the backbone's forward process most
+  of the time (the authors' noisy-action augmentation), so that it gives useful gradients on the noisy actions met
+  during sampling.
+* Guidance metric: ``G(a) = logsumexp_i(-||h - g+_i|| / alpha) - logsumexp_j(-||h - g-_j|| / alpha)`` over the final
+  states of desired-mode (``g+``) and undesired-mode (``g-``) episodes.
+* Sampling follows ``grad_a G`` several times per denoising step: DDIM for the Diffusion Policy (:mod:`.ddim`),
+  Euler flow matching for π0.5 (:mod:`.flow`).
+
+The result is a *steered* policy: a wrapper whose ``predict_action_chunk`` runs the guided sampler, so it costs
+several times the base policy's inference (the paper measures 8.47x on Push-Wall); it is not published to the zoo.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import torch
+
+from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
+from more_framework.progress import progress_bar
+
+from .ddim import DDIMGuidance
+from .dynamics import DynamicsModel
+from .flow import FlowGuidance
+from .guidance import SamplerGuidance
+
+#: backbone name -> how DynaGuide reads it and guides its sampler
+GUIDANCE: dict[str, SamplerGuidance] = {"diffusion_policy": DDIMGuidance(), "pi05": FlowGuidance()}
+
+
+def _in_batches(fn, obs: dict, batch: int = 256) -> torch.Tensor:
+    n = len(next(iter(obs.values())))
+    return torch.cat([fn({k: v[i:i + batch] for k, v in obs.items()}) for i in range(0, n, batch)])
+
+
+class DynaGuideMethod(EditMethod):
+    """Inference-time guidance of the backbone's sampler by a learned final-state dynamics model (steered, not
+    edited)."""
+
+    name = "dynaguide"
+    kind = "steered"
+    supported_backbones = tuple(GUIDANCE)
+
+    def __init__(self, train_steps: int = 3000, lr: float = 1e-3, batch_size: int = 256, hidden: int = 256,
+                 layers: int = 3, clean_fraction: float = 0.2, alpha: float = 1.0, scale: float = 1.0,
+                 iterations: int = 4, max_examples: int | None = None):
+        self.train_steps, self.lr, self.batch_size = train_steps, lr, batch_size
+        self.hidden, self.layers, self.clean_fraction = hidden, layers, clean_fraction
+        self.alpha, self.scale, self.iterations, self.max_examples = alpha, scale, iterations, max_examples
+        self._models: dict[int, tuple] = {}
+
+    # ------------------------------------------------------------------------------------------- dynamics
+    @staticmethod
+    def _guidance(ctx: MethodContext) -> SamplerGuidance:
+        return GUIDANCE[ctx.backbone.name]
+
+    def _final_states(self, ctx: MethodContext, episodes: list[int]) -> torch.Tensor:
+        guide, finals = self._guidance(ctx), []
+        with torch.no_grad():
+            for i in episodes:
+                e = ctx.data.episodes[i]
+                obs = {k: torch.as_tensor(v[-1:]).unsqueeze(0) for k, v in e.observations.items()}
+                finals.append(guide.final_state(ctx.base, obs))
+        return torch.cat(finals)
+
+    def _targets(self, ctx: MethodContext, windows) -> torch.Tensor:
+        finals = self._final_states(ctx, list(range(len(ctx.data.episodes))))
+        return finals[windows.episode]
+
+    def _noisy(self, guide: SamplerGuidance, base, x0: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        xt = guide.noised(base, x0, gen)
+        clean = torch.rand(x0.shape[0], generator=gen) < self.clean_fraction
+        return torch.where(clean.view(-1, 1, 1).to(x0.device), x0, xt)
+
+    def prepare(self, ctx: MethodContext, seed: int) -> dict:
+        base, guide = ctx.base, self._guidance(ctx)
+        torch.manual_seed(seed)
+        gen = torch.Generator().manual_seed(seed)
+        tr, va = ctx.data.train, ctx.data.val
+        with torch.no_grad():
+            c_tr = _in_batches(lambda o: guide.condition(base, o), tr.obs)
+            a_tr = guide.clean_actions(base, tr.action)
+            y_tr = self._targets(ctx, tr)
+            c_va = _in_batches(lambda o: guide.condition(base, o), va.obs)
+            a_va = guide.clean_actions(base, va.action)
+            y_va = self._targets(ctx, va)
+        model = DynamicsModel(c_tr.shape[1], a_tr[0].numel(), y_tr.shape[1], self.hidden, self.layers)
+        opt = torch.optim.AdamW(model.parameters(), lr=self.lr)
+        vgen = torch.Generator().manual_seed(seed + 1)
+        a_va_noisy = self._noisy(guide, base, a_va, vgen)
+        best = (float("inf"), None)
+        t0 = time.time()
+        with progress_bar(total=self.train_steps, description=f"DynaGuide dynamics model (seed {seed})") as bar:
+            for step in range(1, self.train_steps + 1):
+                idx = torch.randint(0, len(a_tr), (self.batch_size,), generator=gen)
+                pred = model(c_tr[idx], self._noisy(guide, base, a_tr[idx], gen))
+                loss = ((pred - y_tr[idx]) ** 2).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                bar.advance(1)
+                if step % 100 == 0 or step == self.train_steps:
+                    with torch.no_grad():
+                        vl = float(((model(c_va, a_va_noisy) - y_va) ** 2).mean())
+                    if vl < best[0]:
+                        best = (vl, copy.deepcopy(model.state_dict()))
+        model.load_state_dict(best[1])
+        model.eval()
+        for p in model.parameters():
+            p.requires_grad_(False)
+        self._models[seed] = model
+        return {"dynamics_val_mse": best[0], "dynamics_train_s": time.time() - t0}
+
+    def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
+        t0 = time.time()
+        train_eps = ctx.data.train_episodes
+        des = [i for i in train_eps if ctx.data.labels[i] in target]
+        und = [i for i in train_eps if ctx.data.labels[i] not in target]
+        if self.max_examples:
+            des, und = des[: self.max_examples], und[: self.max_examples]
+        pos = self._final_states(ctx, des)
+        neg = self._final_states(ctx, und) if und else None
+        policy = self._guidance(ctx).steer(ctx.base, self._models[seed], pos, neg, self.scale, self.alpha,
+                                           self.iterations)
+        policy.eval()
+        return MethodOutput(policy, {"positives": len(des), "negatives": len(und), "scale": self.scale,
+                                     "alpha": self.alpha, "iterations": self.iterations}, time.time() - t0)
