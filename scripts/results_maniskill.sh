@@ -21,7 +21,6 @@ for m in L LG RG R; do
   $M train specs/train/push_pillars_dp_base.yaml name=push_pillars_dp_filtered_$m "keep_modes=[$m]" "targets=[[$m]]" \
      training.steps=4000 $P
 done
-$M compare specs/push_wall.yaml name=push_wall_compare_cpl --methods cpl
 $M compare specs/push_wall.yaml name=push_wall_compare $SEEDS --methods cpl,dynaguide
-$M compare specs/push_pillars.yaml name=push_pillars_compare $SEEDS --methods cpl,dynaguide
+$M compare specs/push_pillars.yaml name=push_pillars_compare --methods cpl,dynaguide  # 1 training seed
 .venv/bin/python scripts/results_table.py

@@ -94,8 +94,7 @@ WALL_ROWS = [
     Row("Original policy", "runs/push_wall_demos/report.json", "base", _PW + BASE_ROWS, "37.0 / 38.0 | 74.0 / 74.0"),
     Row("MoRE (demos 30L + 30R, gamma 0.002)", "runs/push_wall_demos/report.json", "edited", _PW,
         "80.7 / 80.7 | 80.7 / 80.7"),
-    Row("CPL (1 training seed)", "runs/push_wall_compare_cpl/compare/compare.json", "compare:cpl",
-        "more compare specs/push_wall.yaml name=push_wall_compare_cpl --methods cpl", "50.7 / 58.7 | 53.0 / 61.3"),
+    Row("CPL", "runs/push_wall_compare/compare/compare.json", "compare:cpl", _PW_CMP, "50.7 / 58.7 | 53.0 / 61.3"),
     Row("DynaGuide", "runs/push_wall_compare/compare/compare.json", "compare:dynaguide", _PW_CMP,
         "70.0 / 73.3 | 71.3 / 73.3"),
     _filtered("push_wall", ("left", "right"), 8000, NOPUB, "78.0 / 80.0 | 78.0 / 80.0"),
@@ -136,8 +135,8 @@ KNIFE_ROWS = [
         "70.0 / 80.0 | 85.0 / 95.0"),
     Row("CPL (one training seed, handle-first)", "runs/knife_compare/compare/compare.json", "compare:cpl",
         "more compare specs/knife_handover.yaml name=knife_compare --methods cpl"),
-    Row("DynaGuide (guided flow sampling, one training seed)", "runs/knife_compare_dg/compare/compare.json",
-        "compare:dynaguide", f"more compare specs/knife_handover.yaml name=knife_compare_dg {_KNIFE_T} --methods dynaguide"),
+    Row("DynaGuide (guided flow sampling)", "runs/knife_compare_dg3/compare/compare.json", "compare:dynaguide",
+        f"more compare specs/knife_handover.yaml name=knife_compare_dg3 {SEEDS} {_KNIFE_T} --methods dynaguide"),
     _filtered("knife_handover", ("handle_first", "blade_first"), 6000, NOPUB, None, backbone="pi05"),
 ]
 
