@@ -51,7 +51,7 @@ class DynaGuideMethod(EditMethod):
         self.train_steps, self.lr, self.batch_size = train_steps, lr, batch_size
         self.hidden, self.layers, self.clean_fraction = hidden, layers, clean_fraction
         self.alpha, self.scale, self.iterations, self.max_examples = alpha, scale, iterations, max_examples
-        self._models: dict[int, tuple] = {}
+        self._models: dict[int, DynamicsModel] = {}
 
     # ------------------------------------------------------------------------------------------- dynamics
     @staticmethod
@@ -119,7 +119,7 @@ class DynaGuideMethod(EditMethod):
         t0 = time.time()
         train_eps = ctx.data.train_episodes
         des = [i for i in train_eps if ctx.data.labels[i] in target]
-        und = [i for i in train_eps if ctx.data.labels[i] not in target]
+        und = [i for i in train_eps if ctx.data.labels[i] not in target]  # the editing data has no unlabeled
         if self.max_examples:
             des, und = des[: self.max_examples], und[: self.max_examples]
         pos = self._final_states(ctx, des)
