@@ -12,37 +12,11 @@ import copy
 
 import torch
 
-from more_framework.plugin_api.interfaces import Policy
-
-from .dynamics import DynamicsModel, metric_gradient
-from .guidance import SamplerGuidance
+from .guidance import GuidedPolicy, SamplerGuidance
 
 
-class DynaGuidePolicy(Policy):
+class DynaGuidePolicy(GuidedPolicy):
     """A Diffusion Policy sampled with DynaGuide guidance (same inputs and outputs as the base policy)."""
-
-    def __init__(self, base, dynamics: DynamicsModel, pos: torch.Tensor, neg: torch.Tensor | None,
-                 scale: float, alpha: float, iterations: int):
-        super().__init__()
-        self.base = base
-        self.dynamics = dynamics
-        self.register_buffer("pos", pos)
-        self.register_buffer("neg", neg if neg is not None else torch.zeros(0, pos.shape[1]))
-        self.scale, self.alpha, self.iterations = scale, alpha, iterations
-        self.config = base.config
-
-    n_obs_steps = property(lambda self: self.base.n_obs_steps)
-    horizon = property(lambda self: self.base.horizon)
-    n_action_steps = property(lambda self: self.base.n_action_steps)
-
-    def bc_loss(self, batch, generator=None):
-        return self.base.bc_loss(batch, generator=generator)
-
-    def editable_parameters(self):
-        return []
-
-    def guidance_grad(self, cond: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        return metric_gradient(self.dynamics, cond, x, self.pos, self.neg, self.alpha)
 
     @torch.no_grad()
     def sample_actions(self, obs, generator=None):

@@ -12,10 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from more_framework.plugin_api.interfaces import Policy
-
-from .dynamics import DynamicsModel, metric_gradient
-from .guidance import SamplerGuidance
+from .guidance import GuidedPolicy, SamplerGuidance
 
 
 def _mean_feature(hidden: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
@@ -23,28 +20,8 @@ def _mean_feature(hidden: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
     return (hidden * w).sum(1) / w.sum(1).clamp_min(1.0)
 
 
-class FlowDynaGuidePolicy(Policy):
+class FlowDynaGuidePolicy(GuidedPolicy):
     """A π0.5 policy sampled with DynaGuide guidance (same inputs and outputs as the base policy)."""
-
-    def __init__(self, base, dynamics: DynamicsModel, pos: torch.Tensor, neg: torch.Tensor | None,
-                 scale: float, alpha: float, iterations: int):
-        super().__init__()
-        self.base = base
-        self.dynamics = dynamics
-        self.register_buffer("pos", pos)
-        self.register_buffer("neg", neg if neg is not None else torch.zeros(0, pos.shape[1]))
-        self.scale, self.alpha, self.iterations = scale, alpha, iterations
-        self.config = base.config
-
-    n_obs_steps = property(lambda self: self.base.n_obs_steps)
-    horizon = property(lambda self: self.base.horizon)
-    n_action_steps = property(lambda self: self.base.n_action_steps)
-
-    def bc_loss(self, batch, generator=None):
-        return self.base.bc_loss(batch, generator=generator)
-
-    def editable_parameters(self):
-        return []
 
     @torch.no_grad()
     def sample_actions(self, obs, generator=None, noise: torch.Tensor | None = None):
@@ -62,7 +39,7 @@ class FlowDynaGuidePolicy(Policy):
             tt = torch.full((x.shape[0],), t, dtype=torch.float32, device=x.device)
             for k in range(self.iterations):
                 v = b.model.cached_velocity(kv, pad, x, tt).float()
-                grad = metric_gradient(self.dynamics, cond, x[..., :a], self.pos, self.neg, self.alpha)
+                grad = self.guidance_grad(cond, x[..., :a])
                 v[..., :a] -= t * self.scale * grad
                 x_s = x - dt * v
                 if k + 1 < self.iterations:

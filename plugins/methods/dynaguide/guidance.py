@@ -1,4 +1,5 @@
-"""What DynaGuide needs from a backbone, one implementation per sampler family (:mod:`.ddim`, :mod:`.flow`)."""
+"""What DynaGuide needs from a backbone (one `SamplerGuidance` per sampler family: :mod:`.ddim`, :mod:`.flow`) and the
+steered-policy wrapper their guided samplers share."""
 
 from __future__ import annotations
 
@@ -8,7 +9,36 @@ import torch
 
 from more_framework.plugin_api.interfaces import Policy
 
-from .dynamics import DynamicsModel
+from .dynamics import DynamicsModel, metric_gradient
+
+
+class GuidedPolicy(Policy):
+    """A base policy sampled with DynaGuide guidance: same inputs, outputs and chunking as the base; subclasses
+    write ``sample_actions`` for their sampler. Nothing of it is editable (steering changes inference only)."""
+
+    def __init__(self, base, dynamics: DynamicsModel, pos: torch.Tensor, neg: torch.Tensor | None,
+                 scale: float, alpha: float, iterations: int):
+        super().__init__()
+        self.base = base
+        self.dynamics = dynamics
+        self.register_buffer("pos", pos)
+        self.register_buffer("neg", neg if neg is not None else torch.zeros(0, pos.shape[1]))
+        self.scale, self.alpha, self.iterations = scale, alpha, iterations
+        self.config = base.config
+
+    n_obs_steps = property(lambda self: self.base.n_obs_steps)
+    horizon = property(lambda self: self.base.horizon)
+    n_action_steps = property(lambda self: self.base.n_action_steps)
+
+    def bc_loss(self, batch, generator=None):
+        return self.base.bc_loss(batch, generator=generator)
+
+    def editable_parameters(self):
+        return []
+
+    def guidance_grad(self, cond: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``grad_x G`` of the guidance metric for action chunks ``x`` under observation embedding ``cond``."""
+        return metric_gradient(self.dynamics, cond, x, self.pos, self.neg, self.alpha)
 
 
 class SamplerGuidance(ABC):
