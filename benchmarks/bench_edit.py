@@ -4,7 +4,8 @@ edited policy relative to the base policy (interleaved calls in one process; mus
     python benchmarks/bench_edit.py specs/push_t.yaml left push_t
     python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover
 
-writes benchmarks/results/<name>.json and <name>.md. Uses the spec's base policy and settings for one target.
+writes benchmarks/results/<name>.json (the record: numbers, machine, the code fingerprint taken at the start) and
+<name>.md rendered from it (scripts/bench_render.py). Uses the spec's base policy and settings for one target.
 """
 
 from __future__ import annotations
@@ -20,13 +21,17 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
 
-from more_framework.engine import load_editing_data  # noqa: E402
-from more_framework.eval.latency import compare_latency, count_flops, latency_ratio  # noqa: E402
+from bench_render import render  # noqa: E402
+
+from more_framework.engine import compare_architecture, load_editing_data, loaded_checkpoints  # noqa: E402
+from more_framework.eval.latency import compare_latency, count_flops, latency_ratio, ratio_spread  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.plugin_api.interfaces import MethodContext  # noqa: E402
 from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec  # noqa: E402
+from more_framework.zoo.provenance import code_fingerprint  # noqa: E402
 
 
 def cpu_name() -> str:
@@ -47,6 +52,8 @@ def main(argv: list[str]) -> int:
     os.environ.setdefault("MORE_PROGRESS", "0")
     spec = load_spec(ROOT / spec_path, [f"targets=[[{target}]]", "method.name=more"])
     r = resolve_spec(spec)
+    code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])  # before any work
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     base = r.load_base()
     data = load_editing_data(r, spec, base)  # the engine's own steps, timed one by one
     ctx = MethodContext(r, base, data, {})
@@ -86,38 +93,18 @@ def main(argv: list[str]) -> int:
                             "ratio": latency_ratio(lat50), "cpu_ratio": latency_ratio(lat50, clock="cpu"),
                             "repeats": 40},
         "parameters": int(sum(p.numel() for p in base.parameters())),
-        "edited_parameters_equal_shapes": all(
-            a.shape == b.shape for a, b in zip(base.state_dict().values(), res.policy.state_dict().values())),
+        "architecture": compare_architecture(base, res.policy, flops),
+        "latency_batch1_spread": ratio_spread(lat1),
         "date": time.strftime("%Y-%m-%d"),
+        "code": code, "started": started, "loaded": loaded_checkpoints(r),
     }
     res_dir = ROOT / "benchmarks" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)
     out.update(spec=spec_path, target=target)
-    (res_dir / f"{name}.json").write_text(json.dumps(out, indent=2))
-    md = [
-        f"# Benchmark `{name}`: MoRE edit of `{spec_path}` toward `{target}`", "",
-        f"Machine: {out['machine']['cpu']}, {out['machine']['torch_threads']} torch threads, torch "
-        f"{out['machine']['torch']} (1-minute load average {out['machine']['load_average_1min_at_end']:.1f} at the end: "
-        f"wall times include any concurrent work; the latency ratio interleaves the two policies). Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
-        f"Command: `python benchmarks/bench_edit.py {spec_path} {target} {name}` ({out['date']}).", "",
-        "| quantity | value |", "|---|---|",
-        f"| classifier fit (feature caching + training) | {t_clf:.1f} s |",
-        f"| MoRE edit, {spec.edit.steps} steps, batch {spec.edit.batch_size} per term | {t_edit:.1f} s "
-        f"({1e3 * t_edit / spec.edit.steps:.0f} ms/step) |",
-        f"| evaluation, {len(eps)} closed-loop rollouts ({steps} env steps), batched | {t_eval:.1f} s |",
-        f"| FLOPs per action chunk, batch 1: base / edited (exact count) | {flops['base'] / 1e6:.2f} M / "
-        f"{flops['edited'] / 1e6:.2f} M (ratio {flops['edited'] / flops['base']:.3f}) |",
-        f"| latency, batch 1: base / edited | {out['latency_batch1']['base_ms']:.2f} ms / "
-        f"{out['latency_batch1']['edited_ms']:.2f} ms |",
-        f"| **latency ratio edited / base, batch 1** (median of per-round ratios) | **{out['latency_batch1']['ratio']:.3f}** |",
-        f"| latency ratio edited / base, batch 1, CPU time of the call | {out['latency_batch1']['cpu_ratio']:.3f} |",
-        f"| latency ratio edited / base, batch 50 (wall / CPU time) | {out['latency_batch50']['ratio']:.3f} / "
-        f"{out['latency_batch50']['cpu_ratio']:.3f} |", "",
-        "The edited checkpoint has the base policy's modules, buffers and shapes "
-        f"({out['edited_parameters_equal_shapes']}); the ratio differs from 1 only by timing noise.", "",
-    ]
-    (res_dir / f"{name}.md").write_text("\n".join(md))
-    print("\n".join(md))
+    (res_dir / f"{name}.json").write_text(json.dumps(out, indent=1) + "\n")
+    md = render(out, name)
+    (res_dir / f"{name}.md").write_text(md)
+    print(md)
     return 0
 
 

@@ -36,6 +36,21 @@ def _fail(err: Exception) -> None:
     raise typer.Exit(2)
 
 
+def _check_record(name: str | None, overwrite: bool) -> None:
+    """Before any work: the record can be written (no record of that name, unless --overwrite-record)."""
+    if name is not None:
+        from .records import check_writable
+
+        check_writable(name, overwrite=overwrite)
+
+
+def _write_record(report: dict, kind: str, name: str | None, overwrite: bool) -> None:
+    if name is not None:
+        from .records import write_record
+
+        console.print(f"record: {write_record(report, kind, name, overwrite=overwrite)}")
+
+
 def _default_spec() -> Path:
     from .resolve import find_path
 
@@ -46,6 +61,9 @@ def _default_spec() -> Path:
 def apply(
     spec: str | None = typer.Argument(None, help=f"edit spec (YAML); default: {DEFAULT_SPEC}"),
     overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides"),
+    record: str | None = typer.Option(None, "--record", help="also write the run's record to "
+                                      "results/records/NAME.json (the results tables read these)"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
 ):
     """Run a MoRE edit: classifier -> gated edit -> closed-loop evaluation -> zoo + report."""
     from .engine import run_spec
@@ -58,7 +76,9 @@ def apply(
     path = Path(spec) if spec else _default_spec()
     try:
         s = load_spec(path, overrides)
+        _check_record(record, overwrite_record)
         result = run_spec(s, source=str(path))
+        _write_record(result.report, "apply", record, overwrite_record)
     except _errors() as e:
         _fail(e)
     _print_summary(result.report)
@@ -92,6 +112,9 @@ def compare(
     publish: bool = typer.Option(False, help="publish edited policies to the zoo"),
     option: list[str] | None = typer.Option(None, "--option", "-o",
                                             help="METHOD.KEY=VALUE method option, repeatable (YAML values)"),
+    record: str | None = typer.Option(None, "--record", help="also write the run's record to "
+                                      "results/records/NAME.json (the results tables read these)"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
 ):
     """Run several edit methods on the same data and seeds; one table (SR/TCR, latency, edit time) + plot."""
     import yaml
@@ -108,8 +131,10 @@ def compare(
                 raise ValueError(f"--option takes METHOD.KEY=VALUE, got {item!r}")
             opts.setdefault(m, {})[k] = yaml.safe_load(value)
         s = load_spec(Path(spec), list(overrides or []))
+        _check_record(record, overwrite_record)
         rep = compare_methods(s, [m.strip() for m in methods.split(",") if m.strip()], source=spec,
                               method_options=opts, publish=publish)
+        _write_record(rep, "compare", record, overwrite_record)
     except _errors() as e:
         _fail(e)
     t = Table(title=f"{rep['name']}: method comparison")
@@ -128,6 +153,9 @@ def compare(
 def train(
     spec: str = typer.Argument(..., help="training spec (YAML)"),
     overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides"),
+    record: str | None = typer.Option(None, "--record", help="also write the run's record to "
+                                      "results/records/NAME.json (the results tables read these)"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
 ):
     """Train a policy from demonstrations (a base policy, or a filtered-retrain reference with keep_modes)."""
     from .spec.loader import load_yaml_model
@@ -136,7 +164,9 @@ def train(
 
     try:
         s = load_yaml_model(Path(spec), TrainSpec, list(overrides or []))
-        run_training(s, source=spec)
+        _check_record(record, overwrite_record)
+        rep = run_training(s, source=spec)
+        _write_record(rep, "train", record, overwrite_record)
     except _errors() as e:
         _fail(e)
 
@@ -243,6 +273,34 @@ def zoo_show(ref: str, zoo: str | None = typer.Option(None)):
         _fail(err)
     print(json.dumps({"ref": e.ref, "path": str(e.path), "digest": e.digest, "files": e.manifest["files"],
                       "provenance": e.provenance}, indent=2))
+
+
+@zoo_app.command("evaluate")
+def zoo_evaluate(
+    ref: str,
+    zoo: str | None = typer.Option(None, help="zoo root (default ./zoo or $MORE_ZOO)"),
+    split: str = typer.Option("eval", help="the task's reset distribution"),
+    seeds: int = typer.Option(50, help="held-out initial states"),
+    seed_start: int = typer.Option(100_000, help="first reset seed"),
+    sample_seed: int = typer.Option(0, help="seed of the policy's sampling noise"),
+    record: str | None = typer.Option(None, "--record", help="also write results/records/NAME.json"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
+):
+    """Evaluate an entry closed-loop on its task; the result is added beside the entry as a new checksummed
+    evaluation (the entry itself is never modified)."""
+    from .eval.zoo_evaluate import evaluate_entry
+
+    try:
+        _check_record(record, overwrite_record)
+        rep = evaluate_entry(_zoo(zoo), ref, split=split, seeds=seeds, seed_start=seed_start,
+                             sample_seed=sample_seed)
+        _write_record(rep, "zoo_evaluate", record, overwrite_record)
+    except _errors() as err:
+        _fail(err)
+    lo, hi = rep["tcr_ci95"]
+    console.print(f"{rep['entry']} on {split} ({rep['n']} rollouts): TCR {rep['tcr']:.1f} [{lo:.1f}, {hi:.1f}], "
+                  f"modes {rep['modes']}; SR per target "
+                  + ", ".join(f"{k} {v['sr']:.1f}" for k, v in rep["targets"].items()))
 
 
 @zoo_app.command("fetch")

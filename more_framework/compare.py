@@ -12,12 +12,30 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .engine import MethodRun, prepare, run_method  # noqa: E402
+from .engine import MethodRun, loaded_checkpoints, prepare, run_method  # noqa: E402
 from .plugin_api.manager import default_registry  # noqa: E402
 from .progress import console  # noqa: E402
 from .report.plots import plot_rollouts  # noqa: E402
 from .resolve import create_method  # noqa: E402
 from .spec.schema import EditSpec, target_label  # noqa: E402
+from .zoo.provenance import plugin_fingerprints  # noqa: E402
+
+
+def _counts(row: dict) -> dict:
+    """SR / TCR of a pooled row with the rollout counts behind them."""
+    out = {"sr": row["sr"], "tcr": row["tcr"], "n": row["n"]}
+    for k in ("completed", "completed_in_target"):
+        if k in row:
+            out[k] = row[k]
+    if "completed" not in row and "per_seed" in row:
+        out["completed"] = sum(s["completed"] for s in row["per_seed"])
+        out["completed_in_target"] = sum(s["completed_in_target"] for s in row["per_seed"])
+    return out
+
+
+def _seed_counts(s: dict) -> dict:
+    return {k: s[k] for k in ("training_seed", "n", "completed", "completed_in_target", "sr", "tcr", "modes")
+            if k in s}
 
 
 def _fmt(d: dict) -> str:
@@ -27,14 +45,21 @@ def _fmt(d: dict) -> str:
 def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
                     method_options: dict[str, dict] | None = None, publish: bool = False) -> dict:
     t0 = time.time()
+    if publish and spec.publish.enabled and "{method}" not in spec.publish.name:
+        raise ValueError(f"publish.name {spec.publish.name!r} has no {{method}}: `more compare --publish` would file "
+                         "every method's checkpoint under one name; put {method} in the name")
     p = prepare(spec, source)
     reg = default_registry()
-    runs: list[MethodRun] = []
+    created = []
     for name in methods:
         opts = dict(spec.method.options) if name == spec.method.name else {}
         opts.update((method_options or {}).get(name, {}))
-        m = create_method(reg, p.resolved.backbone.name, name, opts, source, field="--methods")
-        console.print(f"[bold]method {name}[/bold] ({m.kind})")
+        created.append((create_method(reg, p.resolved.backbone.name, name, opts, source, field="--methods"), opts))
+    # the compared methods' packages belong to the code fingerprint taken at the start (before any of them runs)
+    p.code.setdefault("plugins", []).extend(plugin_fingerprints([m for m, _ in created]))
+    runs: list[MethodRun] = []
+    for m, _ in created:
+        console.print(f"[bold]method {m.name}[/bold] ({m.kind})")
         runs.append(run_method(p, m, publish=publish))
     out = p.out / "compare"
     out.mkdir(parents=True, exist_ok=True)
@@ -42,20 +67,24 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
         if runs else None
     rows = [{"method": "original policy", "kind": "-", "sr": runs[0].summary["base"]["sr"],
              "tcr": runs[0].summary["base"]["tcr"], "latency_ratio": 1.0, "edit_s_per_target": 0.0,
-             "per_target": {t["label"]: {"sr": t["base"]["sr"], "tcr": t["base"]["tcr"], "n": t["base"]["n"]}
-                            for t in runs[0].targets}}] if runs else []
+             "per_target": {t["label"]: _counts(t["base"]) for t in runs[0].targets}}] if runs else []
     for r in runs:
         rows.append({"method": r.name, "kind": r.kind, "sr": r.summary["edited"]["sr"],
                      "tcr": r.summary["edited"]["tcr"], "latency_ratio": r.latency["ratio"] if r.latency else None,
                      "latency_ms": r.latency["edited_ms"] if r.latency else None,
                      "edit_s_per_target": r.timing["edit_s_per_target"],
-                     "per_target": {t["label"]: {"sr": t["edited"]["sr"], "tcr": t["edited"]["tcr"],
-                                                 "n": t["edited"]["n"]} for t in r.targets}})
+                     "options": dict(created[runs.index(r)][1]),
+                     "per_target": {t["label"]: _counts(t["edited"]) for t in r.targets},
+                     "per_seed": {t["label"]: [_seed_counts(s) for s in t["edited"]["per_seed"]] for t in r.targets}})
     report = {"name": spec.name, "task": p.resolved.task.name, "backbone": p.resolved.backbone.name,
               "targets": [target_label(t) for t in spec.target_sets()], "eval_seeds": spec.eval.seeds,
               "training_seeds": list(spec.eval.training_seeds), "rows": rows, "base_sr": base_sr,
               "base_latency_ms": runs[0].latency["base_ms"] if runs and runs[0].latency else None,
-              "wall_s": time.time() - t0, "editing_data": p.data.summary}
+              "wall_s": time.time() - t0, "editing_data": p.data.summary,
+              "base": {"checkpoint": p.resolved.base_entry.ref if p.resolved.base_entry else str(p.resolved.base_path),
+                       "digest": p.resolved.base_entry.digest if p.resolved.base_entry else None},
+              "code": p.code, "environment": p.environment, "started": p.started,
+              "loaded": loaded_checkpoints(p.resolved), "spec": p.spec_dict}
     (out / "compare.json").write_text(json.dumps(report, indent=2, default=float))
     _markdown(report, out / "compare.md")
     _bar_plot(report, out / "compare.png")

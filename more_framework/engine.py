@@ -13,7 +13,7 @@ import torch
 
 from .data.editing import EditingData, build_editing_data
 from .eval.latency import compare_latency, count_flops, latency_ratio
-from .eval.metrics import avg_max, rollout_summary, seed_std
+from .eval.metrics import avg_max, pooled_rates, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
 from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
@@ -49,6 +49,9 @@ class Prepared:
     spec_dict: dict
     out: Path
     timing: dict = field(default_factory=dict)
+    code: dict = field(default_factory=dict)  # the code fingerprint taken when the run started
+    environment: dict = field(default_factory=dict)
+    started: str = ""
 
 
 @dataclass
@@ -65,6 +68,9 @@ class MethodRun:
 
 def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> Prepared:
     r = resolved or resolve_spec(spec, source=source)
+    # the fingerprint of the code that computes this run's numbers, taken before any of it runs
+    code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     torch.manual_seed(spec.seed)
     out = find_path(".") / spec.output_dir.format(name=spec.name)
     out.mkdir(parents=True, exist_ok=True)
@@ -90,7 +96,15 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     timing["eval_base_s"] = time.time() - t
     base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
     base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
-    return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing)
+    return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
+                    environment_info(), started)
+
+
+def loaded_checkpoints(r: Resolved) -> dict:
+    """The zoo digests (sha256 of the manifest) of what a run loaded, by reference."""
+    if r.base_entry is None:
+        return {str(r.base_path): None}
+    return {r.base_entry.ref: r.base_entry.digest}
 
 
 def load_editing_data(r: Resolved, spec: EditSpec, base, timing: dict | None = None) -> EditingData:
@@ -127,6 +141,21 @@ def _latency(base, policy, data: EditingData, repeats: int) -> dict:
         out["flops"] = {"base": count_flops(base, obs), "edited": count_flops(policy, obs)}
     except RuntimeError as err:  # an inference path the counter cannot trace
         out["flops"] = {"error": str(err)}
+    out["architecture"] = compare_architecture(base, policy, out["flops"])
+    return out
+
+
+def compare_architecture(base, policy, flops: dict) -> dict:
+    """Whether ``policy`` is the base policy's network with other weights: the same state-dict keys, the same
+    shapes and dtypes, the same type, and the same FLOPs per action chunk. Only then may a report say that the
+    edited checkpoint keeps the base's modules and inference path."""
+    a, b = base.state_dict(), policy.state_dict()
+    keys = list(a) == list(b)
+    shapes = keys and all(a[k].shape == b[k].shape and a[k].dtype == b[k].dtype for k in a)
+    same_flops = "base" in flops and flops["base"] == flops["edited"]
+    out = {"same_type": type(base) is type(policy), "same_state_dict_keys": keys, "same_shapes_and_dtypes": shapes,
+           "same_flops": bool(same_flops)}
+    out["same_network"] = all(out.values())
     return out
 
 
@@ -136,7 +165,7 @@ def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dic
     name = spec.publish.name.format(task=r.task.name, backbone=r.backbone.name, target=target_label(target),
                                     name=spec.name, method=method.name)
     prov = {
-        "kind": "edited",
+        "kind": getattr(method, "publish_kind", "edited"),
         "method": method.name,
         "backbone": r.backbone.name,
         "task": r.task.name,
@@ -146,8 +175,8 @@ def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dic
         "spec": p.spec_dict,
         "training_seed": training_seed,
         "data": {"fingerprint": p.data.fingerprint, **p.data.summary},
-        "code": code_fingerprint(),
-        "environment": environment_info(),
+        "code": p.code,
+        "environment": p.environment,
         "metrics": metrics,
     }
     return zoo.publish(name, lambda d: r.backbone.save(policy, d), prov).ref
@@ -193,17 +222,16 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodR
     for target in targets:
         runs = per_target[target]
         n = sum(x["n"] for x in runs)
-        edited = {"n": n, "sr": 100.0 * sum(x["completed_in_target"] for x in runs) / n,
-                  "tcr": 100.0 * sum(x["completed"] for x in runs) / n,
+        edited = {**pooled_rates(sum(x["completed_in_target"] for x in runs), sum(x["completed"] for x in runs), n),
                   "sr_std_over_seeds": seed_std(runs, "sr"), "tcr_std_over_seeds": seed_std(runs, "tcr"),
                   "per_seed": runs}
         rows.append({"target": list(target), "label": target_label(target), "base": p.base_rows[target],
                      "edited": edited, "zoo_entry": published.get(target)})
-    summary = {
-        "base": {"sr": avg_max([t["base"]["sr"] for t in rows]), "tcr": avg_max([t["base"]["tcr"] for t in rows])},
-        "edited": {"sr": avg_max([t["edited"]["sr"] for t in rows]),
-                   "tcr": avg_max([t["edited"]["tcr"] for t in rows])},
-    }
+    summary = {k: {"sr": avg_max([t[k]["sr"] for t in rows]), "tcr": avg_max([t[k]["tcr"] for t in rows]),
+                   # every target's rollouts together, with 95 % Wilson intervals
+                   "pooled": pooled_rates(sum(t[k]["completed_in_target"] for t in rows),
+                                          sum(t[k]["completed"] for t in rows), sum(t[k]["n"] for t in rows))}
+               for k in ("base", "edited")}
     timing = {"edit_s": float(np.sum(edit_times)), "edit_s_per_target": float(np.mean(edit_times)),
               "eval_s": float(np.sum(eval_times))}
     return MethodRun(method.name, method.kind, rows, summary, edited_eps, latency, prepare_info, timing)
@@ -260,7 +288,10 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         "latency": mr.latency,
         "timing": timing,
         "artifacts": artifacts,
-        "code": code_fingerprint(),
+        "code": p.code,
+        "environment": p.environment,
+        "started": p.started,
+        "loaded": loaded_checkpoints(r),
         "spec": p.spec_dict,
     }
     jpath, mpath = out / "report.json", out / "report.md"

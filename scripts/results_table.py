@@ -1,17 +1,22 @@
-"""Write the results tables of docs/results.md from the reports of the runs named below.
+"""Write every generated table (docs/results.md, docs/zoo.md, README.md, benchmarks/results/*.md) from the
+committed run records in results/records/ and the zoo's recorded evaluations.
 
-Each row names the command that produces its report; run the commands (scripts/results_push_t.sh runs them all),
-then `python scripts/results_table.py` rewrites the generated block of docs/results.md.
+Each row names the command that writes its record (``--record NAME``; scripts/results_*.sh run them all); then
+`python scripts/results_table.py` rewrites the generated blocks, and `--check` only says whether they are current
+(the suite runs it). A row whose record is missing reads "not run"; one whose code has changed since its run is
+marked with the files that changed.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from doc_blocks import replace_block
+from doc_blocks import replace_in_text
+from record_tables import code_cell, minutes, rate, report
+
+from more_framework.eval.metrics import wilson_interval
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -21,8 +26,8 @@ class Row:
     the paper's number for the same setting ("SR Avg / Max | TCR Avg / Max"), where it has one."""
 
     name: str
-    src: str | list[str]  # report.json / compare.json, or the per-target reports of filtered retrains
-    kind: str  # "base" / "edited" rows of an apply report, "compare:METHOD", or "train"
+    src: str | list[str]  # the record name(s) in results/records (several: the per-target filtered retrains)
+    kind: str  # "base" / "edited" rows of an apply record, "compare:METHOD", "train" or "multi"
     cmd: str
     paper: str | None = None
 
@@ -30,7 +35,7 @@ class Row:
 SEEDS = "eval.training_seeds=[0,1,2]"
 G5 = "edit.gamma=0.005"  # the paper's setting; the spec's default is 0.02
 NOPUB = "publish.enabled=false"
-BASE_ROWS = "  (its base-policy rows)"
+BASE_ROWS = ""  # the base rows of an apply record are its original-policy evaluation
 
 
 def _filtered(task: str, modes: tuple[str, ...], steps: int, extra: str, paper: str | None,
@@ -39,8 +44,7 @@ def _filtered(task: str, modes: tuple[str, ...], steps: int, extra: str, paper: 
     m = "{" + ",".join(modes) + "}"
     cmd = (f"more train specs/train/{task}_{backbone}_base.yaml name={task}_{backbone}_filtered_{m} keep_modes=[{m}] "
            f"targets=[[{m}]] training.steps={steps} {extra}")
-    return Row("Filtered-retrain ref.", [f"runs/train/{task}_{backbone}_filtered_{x}/report.json" for x in modes],
-               "train", cmd, paper)
+    return Row("Filtered-retrain ref.", [f"{task}_{backbone}_filtered_{x}" for x in modes], "train", cmd, paper)
 
 
 # ------------------------------------------------------------------------------------------------------ Push-T
@@ -48,42 +52,42 @@ _PT = f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}"
 _PT_MORE = "98.3 / 100.0 | 98.7 / 100.0"
 _PT_CPL = "90.3 / 96.0 | 94.0 / 100.0"
 PUSH_T_ROWS = [
-    Row("Original policy", "runs/push_t_demos/report.json", "base", _PT + BASE_ROWS, "50.0 / 54.0 | 100.0 / 100.0"),
-    Row("MoRE (demos 40L + 56R, gamma 0.005 as in the paper)", "runs/push_t_demos/report.json", "edited", _PT,
+    Row("Original policy", "push_t_demos", "base", _PT + BASE_ROWS, "50.0 / 54.0 | 100.0 / 100.0"),
+    Row("MoRE (demos 40L + 56R, gamma 0.005 as in the paper)", "push_t_demos", "edited", _PT,
         _PT_MORE),
-    Row("MoRE (demos 40L + 56R, gamma 0.02: the spec)", "runs/push_t_gamma0.02/report.json", "edited",
+    Row("MoRE (demos 40L + 56R, gamma 0.02: the spec)", "push_t_gamma0.02", "edited",
         f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}", _PT_MORE),
-    Row("MoRE (rollouts)", "runs/push_t_rollouts3/report.json", "edited",
+    Row("MoRE (rollouts)", "push_t_rollouts3", "edited",
         f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}", "88.0 / 98.0 | 88.0 / 98.0"),
-    Row("CPL (alpha 0.1, BC 25: the defaults)", "runs/push_t_compare_cpl/compare/compare.json", "compare:cpl",
+    Row("CPL (alpha 0.1, BC 25: the defaults)", "push_t_compare_cpl", "compare:cpl",
         f"more compare specs/push_t.yaml name=push_t_compare_cpl {SEEDS} --methods cpl", _PT_CPL),
-    Row("CPL (alpha 1, no BC: the first defaults)", "runs/push_t_compare/compare/compare.json", "compare:cpl",
+    Row("CPL (alpha 1, no BC: the first defaults)", "push_t_compare", "compare:cpl",
         f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide "
         "-o cpl.alpha=1 -o cpl.bc_coeff=0", _PT_CPL),
-    Row("DynaGuide", "runs/push_t_compare/compare/compare.json", "compare:dynaguide",
-        f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide",
-        "49.7 / 52.7 | 100.0 / 100.0"),
+    Row("DynaGuide", "push_t_compare", "compare:dynaguide",
+        f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide "
+        "-o cpl.alpha=1 -o cpl.bc_coeff=0", "49.7 / 52.7 | 100.0 / 100.0"),
     _filtered("push_t", ("left", "right"), 12000, "publish.name=push_t/dp-filtered-{left,right}",
               "100.0 / 100.0 | 100.0 / 100.0"),
 ]
 # the paper ran its ablations on other tasks: retain/redirect-only on the Quadruped, the tau sweep on Push-Wall
 ABLATION_ROWS = [
-    Row("MoRE (full)", "runs/push_t_demos/report.json", "edited", _PT, "84.3 / 95.3 | 84.7 / -"),
-    Row("retain only", "runs/push_t_retain_only/report.json", "edited",
+    Row("MoRE (full)", "push_t_demos", "edited", _PT, "84.3 / 95.3 | 84.7 / -"),
+    Row("retain only", "push_t_retain_only", "edited",
         f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {G5} {SEEDS}", "49.0 / - | 100.0 / -"),
-    Row("redirect only", "runs/push_t_redirect_only/report.json", "edited",
+    Row("redirect only", "push_t_redirect_only", "edited",
         f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {G5} {SEEDS}",
         "27.0 / - | 53.0 / -"),
 ]
 _PAPER_TAU = {0.2: "80.3", 0.5: "80.7", 0.7: "80.7", 1.0: "72.7"}
-TAU_ROWS = [Row(f"tau = {t}", "runs/push_t_demos/report.json", "edited", _PT, f"{_PAPER_TAU[t]} / - | - / -")
+TAU_ROWS = [Row(f"tau = {t}", "push_t_demos", "edited", _PT, f"{_PAPER_TAU[t]} / - | - / -")
             if t == 0.5 else
-            Row(f"tau = {t}", f"runs/push_t_tau{t}/report.json", "edited",
+            Row(f"tau = {t}", f"push_t_tau{t}", "edited",
                 f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS}", f"{_PAPER_TAU[t]} / - | - / -")
             for t in (0.2, 0.5, 0.7, 1.0)]
 GAMMA_ROWS = [
-    Row("gamma = 0.005 (the paper's)", "runs/push_t_demos/report.json", "edited", _PT),
-    Row("gamma = 0.02 (the spec's)", "runs/push_t_gamma0.02/report.json", "edited",
+    Row("gamma = 0.005 (the paper's)", "push_t_demos", "edited", _PT),
+    Row("gamma = 0.02 (the spec's)", "push_t_gamma0.02", "edited",
         f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}"),
 ]
 
@@ -91,11 +95,11 @@ GAMMA_ROWS = [
 _PW = f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}"
 _PW_CMP = f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"
 WALL_ROWS = [
-    Row("Original policy", "runs/push_wall_demos/report.json", "base", _PW + BASE_ROWS, "37.0 / 38.0 | 74.0 / 74.0"),
-    Row("MoRE (demos 30L + 30R, gamma 0.002)", "runs/push_wall_demos/report.json", "edited", _PW,
+    Row("Original policy", "push_wall_demos", "base", _PW + BASE_ROWS, "37.0 / 38.0 | 74.0 / 74.0"),
+    Row("MoRE (demos 30L + 30R, gamma 0.002)", "push_wall_demos", "edited", _PW,
         "80.7 / 80.7 | 80.7 / 80.7"),
-    Row("CPL", "runs/push_wall_compare/compare/compare.json", "compare:cpl", _PW_CMP, "50.7 / 58.7 | 53.0 / 61.3"),
-    Row("DynaGuide", "runs/push_wall_compare/compare/compare.json", "compare:dynaguide", _PW_CMP,
+    Row("CPL", "push_wall_compare", "compare:cpl", _PW_CMP, "50.7 / 58.7 | 53.0 / 61.3"),
+    Row("DynaGuide", "push_wall_compare", "compare:dynaguide", _PW_CMP,
         "70.0 / 73.3 | 71.3 / 73.3"),
     _filtered("push_wall", ("left", "right"), 8000, NOPUB, "78.0 / 80.0 | 78.0 / 80.0"),
 ]
@@ -103,24 +107,24 @@ _ROUTES = ("L", "LG", "RG", "R")
 _PP = f"more apply specs/push_pillars.yaml name=push_pillars_4to1 {SEEDS} {NOPUB}"
 _PP_CMP = "more compare specs/push_pillars.yaml name=push_pillars_compare --methods cpl,dynaguide"
 PILLARS_ROWS = [
-    Row("Original policy", "runs/push_pillars_4to1/report.json", "base", _PP + BASE_ROWS,
+    Row("Original policy", "push_pillars_4to1", "base", _PP + BASE_ROWS,
         "21.5 / 54.0 | 86.0 / 86.0"),
-    Row("MoRE (demos 4 x 30, gamma 0.002)", "runs/push_pillars_4to1/report.json", "edited", _PP,
+    Row("MoRE (demos 4 x 30, gamma 0.002)", "push_pillars_4to1", "edited", _PP,
         "72.3 / 96.0 | 80.7 / 99.3"),
-    Row("CPL (1 training seed)", "runs/push_pillars_compare/compare/compare.json", "compare:cpl", _PP_CMP,
+    Row("CPL (1 training seed)", "push_pillars_compare", "compare:cpl", _PP_CMP,
         "49.5 / 62.7 | 57.0 / 70.7"),
-    Row("DynaGuide (1 training seed)", "runs/push_pillars_compare/compare/compare.json", "compare:dynaguide", _PP_CMP,
+    Row("DynaGuide (1 training seed)", "push_pillars_compare", "compare:dynaguide", _PP_CMP,
         "34.3 / 45.3 | 61.5 / 66.0"),
     _filtered("push_pillars", _ROUTES, 4000, NOPUB, "72.5 / 98.0 | 75.0 / 98.0"),
 ]
 # the paper's Table 4 (its only multi-target Push-Pillars table) is for pi0.5: original -> MoRE SR, TCR
 PILLARS_MULTI = [
-    Row("4 -> 1", "runs/push_pillars_4to1/report.json", "multi", _PP,
+    Row("4 -> 1", "push_pillars_4to1", "multi", _PP,
         "20.5 / 26.0 -> 59.0 / 74.0 | 82.0 -> 87.0 / 100.0"),
-    Row("4 -> 2", "runs/push_pillars_4to2/report.json", "multi",
+    Row("4 -> 2", "push_pillars_4to2", "multi",
         f"more apply specs/push_pillars.yaml name=push_pillars_4to2 'targets={{size: 2}}' {NOPUB}",
         "41.0 / 48.0 -> 70.3 / 76.0 | 82.0 -> 88.0 / 94.0"),
-    Row("4 -> 3", "runs/push_pillars_4to3/report.json", "multi",
+    Row("4 -> 3", "push_pillars_4to3", "multi",
         f"more apply specs/push_pillars.yaml name=push_pillars_4to3 'targets={{size: 3}}' {NOPUB}",
         "61.5 / 66.0 -> 72.0 / 76.0 | 82.0 -> 82.5 / 86.0"),
 ]
@@ -130,115 +134,192 @@ _KNIFE_T = "'targets=[[handle_first],[blade_first]]'"
 _KN = f"more apply specs/knife_handover.yaml name=knife_3seeds {SEEDS} {_KNIFE_T} {NOPUB}"
 # the paper's knife handover is on a real Franka (20 rollouts per target); ours is the MuJoCo scene, 50 per target
 KNIFE_ROWS = [
-    Row("Original policy", "runs/knife_3seeds/report.json", "base", _KN + BASE_ROWS, "45.0 / 50.0 | 90.0 / 90.0"),
-    Row("MoRE (40 + 40 demos, gamma 0.005)", "runs/knife_3seeds/report.json", "edited", _KN,
+    Row("Original policy", "knife_3seeds", "base", _KN + BASE_ROWS, "45.0 / 50.0 | 90.0 / 90.0"),
+    Row("MoRE (40 + 40 demos, gamma 0.005)", "knife_3seeds", "edited", _KN,
         "70.0 / 80.0 | 85.0 / 95.0"),
-    Row("CPL (one training seed, handle-first)", "runs/knife_compare/compare/compare.json", "compare:cpl",
+    Row("CPL (one training seed, handle-first)", "knife_compare", "compare:cpl",
         "more compare specs/knife_handover.yaml name=knife_compare --methods cpl"),
-    Row("DynaGuide (guided flow sampling)", "runs/knife_compare_dg3/compare/compare.json", "compare:dynaguide",
+    Row("DynaGuide (guided flow sampling)", "knife_compare_dg3", "compare:dynaguide",
         f"more compare specs/knife_handover.yaml name=knife_compare_dg3 {SEEDS} {_KNIFE_T} --methods dynaguide"),
     _filtered("knife_handover", ("handle_first", "blade_first"), 6000, NOPUB, None, backbone="pi05"),
 ]
 
 
-def multi_table(rows) -> str:
-    """The paper's Table 4 form: one line per mode change K -> |S|, original and MoRE, Avg / Max over the sets S."""
-    head = ("| mode change | sets S | original SR Avg / Max | original TCR | MoRE SR Avg / Max | MoRE TCR Avg / Max "
-            "| training seeds x rollouts | per set MoRE SR/TCR | paper (pi0.5) SR, original -> MoRE | paper (pi0.5) TCR, original -> MoRE |")
-    lines = [head, "|---|---|---|---|---|---|---|---|---|---|"]
-    for row in rows:
-        name, paper = row.name, row.paper
-        r = _load(row.src)
-        if r is None:
-            lines.append(f"| {name} | not run | | | | | | | {paper} |")
-            continue
-        base = {t["label"]: (t["base"]["sr"], t["base"]["tcr"], t["base"]["n"]) for t in r["targets"]}
-        ed = {t["label"]: (t["edited"]["sr"], t["edited"]["tcr"], t["edited"]["n"]) for t in r["targets"]}
-        bsr, btcr, _, _ = _fmt(base)
-        esr, etcr, cells, n = _fmt(ed)
-        seeds = len(r["targets"][0]["edited"].get("per_seed", [])) or "?"
-        lines.append(f"| {name} | {len(ed)} | {bsr} | {btcr.split(' / ')[0]} | {esr} | {etcr} | {seeds} x 50 "
-                     f"| {cells} | {paper} |")
-    return "\n".join(lines + _commands(rows))
+@dataclass
+class Cells:
+    """A row's numbers read from its record(s): per target (completed in S, completed, rollouts)."""
+
+    per: dict[str, tuple[int, int, int]]
+    reports: list[dict]
+    latency: str = ""
+    wall_s: float | None = None
+
+    @property
+    def pooled(self) -> tuple[int, int, int]:
+        return tuple(sum(v[i] for v in self.per.values()) for i in range(3))
 
 
-def _commands(rows) -> list[str]:
-    return ["", "Commands:", ""] + [f"- {row.name}: `{row.cmd}`" for row in rows]
+def _counts(d: dict) -> tuple[int, int, int]:
+    return int(d["completed_in_target"]), int(d["completed"]), int(d["n"])
 
 
-def _load(path):
-        p = ROOT / path
-        return json.loads(p.read_text()) if p.exists() else None
+def _latency_of(lat: dict | None) -> str:
+    if not lat or lat.get("ratio") is None:
+        return ""
+    arch = lat.get("architecture") or {}
+    fl = lat.get("flops") or {}
+    same = arch.get("same_network")
+    tag = " (same network and FLOPs)" if same else (" (FLOPs x{:.2f})".format(fl["edited"] / fl["base"])
+                                                   if "base" in fl and fl.get("base") else "")
+    return f"{lat['ratio']:.2f}{tag}"
 
 
-def _row(kind, src):
-        """-> per-target {label: (sr, tcr, n)} or None if the report is missing."""
-        if kind.startswith("compare:"):
-            r = _load(src)
-            if r is None:
-                return None
-            row = next((x for x in r["rows"] if x["method"] == kind.split(":", 1)[1]), None)
-            if row is None:
-                return None
-            return {k: (v["sr"], v["tcr"], v["n"]) for k, v in row["per_target"].items()}
-        if kind == "train":
-            per = {}
-            for p in src:
-                r = _load(p)
-                if r is None:
-                    return None
-                for label, m in r["metrics"]["targets"].items():
-                    per[label] = (m["sr"], m["tcr"], m["n"])
-            return per
-        r = _load(src)
-        if r is None:
+def cells(row: Row) -> Cells | None:
+    """The row's numbers, or None if a record it needs is missing."""
+    names = row.src if isinstance(row.src, list) else [row.src]
+    reps = [report(n) for n in names]
+    if any(r is None for r in reps):
+        return None
+    if row.kind == "train":
+        per = {label: _counts(m) for r in reps for label, m in r["metrics"]["targets"].items()}
+        return Cells(per, reps, "", sum(r.get("wall_s", 0.0) for r in reps))
+    r = reps[0]
+    if row.kind.startswith("compare:"):
+        method = row.kind.split(":", 1)[1]
+        x = next((x for x in r["rows"] if x["method"] == method), None)
+        if x is None:
             return None
-        return {t["label"]: (t[kind]["sr"], t[kind]["tcr"], t[kind]["n"]) for t in r["targets"]}
+        lat = f"{x['latency_ratio']:.2f}" if x.get("latency_ratio") else ""
+        return Cells({k: _counts(v) for k, v in x["per_target"].items()}, reps, lat, r.get("wall_s"))
+    kind = "base" if row.kind == "base" else "edited"
+    per = {t["label"]: _counts(t[kind]) for t in r["targets"]}
+    lat = "1.00" if kind == "base" else _latency_of(r.get("latency"))
+    return Cells(per, reps, lat, (r.get("timing") or {}).get("total_s"))
 
 
-def _fmt(per):
-        if per is None:
-            return "not run", "not run", "", ""
-        sr = [v[0] for v in per.values()]
-        tcr = [v[1] for v in per.values()]
-        n = sorted({v[2] for v in per.values()})
-        cells = ", ".join(f"{k} {v[0]:.1f}/{v[1]:.1f}" for k, v in per.items())
-        return (f"{sum(sr) / len(sr):.1f} / {max(sr):.1f}", f"{sum(tcr) / len(tcr):.1f} / {max(tcr):.1f}",
-                cells, "/".join(str(x) for x in n))
+def _avg_max(values: list[float]) -> str:
+    return f"{sum(values) / len(values):.1f} / {max(values):.1f}"
 
 
-def _latency(kind, src):
-        """Inference latency of the row's policy relative to the base policy, where measured."""
-        if kind == "base":
-            return "1.00"
-        if isinstance(src, list):
-            return "1.00 (same architecture)"
-        r = _load(src)
-        if r is None:
-            return ""
-        if kind.startswith("compare:"):
-            row = next((x for x in r["rows"] if x["method"] == kind.split(":", 1)[1]), None)
-            return f"{row['latency_ratio']:.2f}" if row and row.get("latency_ratio") else ""
-        lat = r.get("latency")
-        return f"{lat['ratio']:.2f}" if lat else ""
+def _summary(c: Cells) -> tuple[str, str, str, str, str, str]:
+    sr = [100.0 * v[0] / v[2] for v in c.per.values()]
+    tcr = [100.0 * v[1] / v[2] for v in c.per.values()]
+    ksr, ktcr, n = c.pooled
+    per = ", ".join(f"{k} {rate(v[0], v[2])} / {rate(v[1], v[2])}" for k, v in c.per.items())
+    ns = "/".join(str(x) for x in sorted({v[2] for v in c.per.values()}))
+    return _avg_max(sr), _avg_max(tcr), rate(ksr, n), rate(ktcr, n), per, ns
+
+
+def _record_names(row: Row) -> str:
+    names = row.src if isinstance(row.src, list) else [row.src]
+    return ", ".join(f"`{n}`" for n in names)
 
 
 def table(rows, paper_label="paper") -> str:
-        head = "| method | SR Avg / Max | TCR Avg / Max | per target SR/TCR | rollouts per target | latency vs base |"
-        sep = "|---|---|---|---|---|---|"
-        paper = any(row.paper for row in rows)
+    head = ("| method | SR Avg / Max | TCR Avg / Max | SR pooled (95 % CI) | TCR pooled (95 % CI) "
+            "| per target SR / TCR (95 % CI) | rollouts per target | latency vs base | code | run time |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|"
+    paper = any(row.paper for row in rows)
+    if paper:
+        head += f" {paper_label} SR | {paper_label} TCR |"
+        sep += "---|---|"
+    lines, notes = [head, sep], []
+    for row in rows:
+        c = cells(row)
+        if c is None:
+            line = f"| {row.name} | not run | | | | | | | no record | |"
+        else:
+            sr, tcr, psr, ptcr, per, ns = _summary(c)
+            code = "; ".join(dict.fromkeys(code_cell(r, notes, row.name) for r in c.reports))
+            line = (f"| {row.name} | {sr} | {tcr} | {psr} | {ptcr} | {per} | {ns} | {c.latency} | {code} "
+                    f"| {minutes(c.wall_s)} |")
         if paper:
-            head += f" {paper_label} SR | {paper_label} TCR |"
-            sep += "---|---|"
-        lines = [head, sep]
-        for row in rows:
-            sr, tcr, cells, n = _fmt(_row(row.kind, row.src))
-            line = f"| {row.name} | {sr} | {tcr} | {cells} | {n} | {_latency(row.kind, row.src)} |"
-            if paper:
-                p = (row.paper or "- | -").split(" | ")
-                line += f" {p[0]} | {p[1]} |"
-            lines.append(line)
-        return "\n".join(lines + _commands(rows))
+            p = (row.paper or "- | -").split(" | ")
+            line += f" {p[0]} | {p[1]} |"
+        lines.append(line)
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []) + findings(rows) + _commands(rows))
+
+
+def _paper_avg(row: Row, part: int) -> float | None:
+    if not row.paper:
+        return None
+    try:
+        return float(row.paper.split(" | ")[part].split(" / ")[0].split(" -> ")[-1])
+    except (ValueError, IndexError):
+        return None
+
+
+def findings(rows) -> list[str]:
+    """Sentences that follow from the records: each row against the table's original policy (pooled SR and
+    TCR with their intervals) and against the paper's Avg, only where both numbers exist."""
+    base = next((cells(r) for r in rows if r.kind == "base"), None)
+    out = []
+    for row in rows:
+        c = cells(row)
+        if c is None or row.kind == "base":
+            continue
+        ksr, ktcr, n = c.pooled
+        lo, hi = wilson_interval(ksr, n)
+        parts = []
+        if base is not None:
+            bsr, btcr, bn = base.pooled
+            blo, bhi = wilson_interval(bsr, bn)
+            rel = ("higher than" if lo > bhi else "lower than" if hi < blo else "not distinguishable from")
+            parts.append(f"SR {100 * ksr / n:.1f} is {rel} the original's {100 * bsr / bn:.1f} "
+                         f"(95 % intervals {'disjoint' if rel != 'not distinguishable from' else 'overlapping'})")
+            tlo, thi = wilson_interval(ktcr, n)
+            btlo, bthi = wilson_interval(btcr, bn)
+            d = 100 * ktcr / n - 100 * btcr / bn
+            trel = "lower" if thi < btlo else "higher" if tlo > bthi else "within the intervals of"
+            parts.append(f"TCR {100 * ktcr / n:.1f} vs {100 * btcr / bn:.1f} ({d:+.1f} points, "
+                         + (f"{trel} the original's)" if trel.startswith("within") else f"{trel}, intervals disjoint)"))
+        p = _paper_avg(row, 0)
+        if p is not None:
+            where = "inside" if lo <= p <= hi else ("above" if p > hi else "below")
+            parts.append(f"the paper's SR Avg {p:.1f} lies {where} our pooled interval ({lo:.1f}-{hi:.1f})")
+        if parts:
+            out.append(f"- {row.name}: " + "; ".join(parts) + ".")
+    return ["", "What the records say (generated):", ""] + out if out else []
+
+
+def multi_table(rows) -> str:
+    """The paper's Table 4 form: one line per mode change K -> |S|, original and MoRE, Avg / Max over the sets S."""
+    head = ("| mode change | sets S | original SR Avg / Max | original TCR pooled (95 % CI) | MoRE SR Avg / Max "
+            "| MoRE SR pooled (95 % CI) | MoRE TCR Avg / Max | training seeds x rollouts | per set MoRE SR / TCR "
+            "| code | run time | paper (pi0.5) SR, original -> MoRE | paper (pi0.5) TCR, original -> MoRE |")
+    lines, notes = [head, "|---|---|---|---|---|---|---|---|---|---|---|---|---|"], []
+    for row in rows:
+        r = report(row.src)
+        p = (row.paper or "- | -").split(" | ")
+        if r is None:
+            lines.append(f"| {row.name} | not run | | | | | | | | no record | | {p[0]} | {p[1]} |")
+            continue
+        b = cells(Row(row.name, row.src, "base", row.cmd))
+        e = cells(Row(row.name, row.src, "edited", row.cmd))
+        bsr, _, _, btcr, _, _ = _summary(b)
+        esr, etcr, epsr, _, _, _ = _summary(e)
+        per = ", ".join(f"{k} {100 * v[0] / v[2]:.1f}/{100 * v[1] / v[2]:.1f}" for k, v in e.per.items())
+        seeds = len(r["targets"][0]["edited"].get("per_seed", [])) or "?"
+        lines.append(f"| {row.name} | {len(e.per)} | {bsr} | {btcr} | {esr} | {epsr} | {etcr} | {seeds} x "
+                     f"{r['eval']['seeds']} | {per} | {code_cell(r, notes, row.name)} | {minutes(e.wall_s)} "
+                     f"| {p[0]} | {p[1]} |")
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []) + _commands(rows))
+
+
+def _commands(rows) -> list[str]:
+    return ["", "Commands (each writes its record to `results/records/`):", ""] + [
+        f"- {row.name}: `{row.cmd} --record {_record_arg(row)}`"
+        + (" (its original-policy rollouts)" if row.kind == "base" else "") for row in rows]
+
+
+def _record_arg(row: Row) -> str:
+    if isinstance(row.src, str):
+        return row.src
+    first = row.src[0]
+    return first[: first.rindex("_") + 1] + "{" + ",".join(x[first.rindex("_") + 1:] for x in row.src) + "}" \
+        if all(x.startswith(first[: first.rindex("_") + 1]) for x in row.src) else " / ".join(row.src)
 
 
 def blocks() -> list:
@@ -264,11 +345,122 @@ def blocks() -> list:
     ]
 
 
-def main() -> int:
-    for marker, heading, tables in blocks():
-        begin, end = f"<!-- generated:{marker}:begin -->", f"<!-- generated:{marker}:end -->"
-        block = "\n\n".join([begin] + [f"### {title}\n\n{body}" for title, body in tables] + [end])
-        replace_block(ROOT / "docs" / "results.md", begin, end, block, heading=heading)
+def labeler_block() -> str:
+    import labeler_agreement as la
+
+    rows, notes, missing = [], [], []
+    for task in la.DATASETS:
+        r = report(la.record_name(task))
+        if r is None:
+            missing.append(task)
+        else:
+            rows.append(r)
+    if not rows:
+        return "not run (no record)"
+    text = la.markdown(rows, rows[0]["per_mode"], rows[0]["threshold"])
+    codes = [f"{r['task']} {code_cell(r, notes, r['task'])}" for r in rows]
+    text += "\n\nCode of each record: " + ", ".join(codes) + "."
+    if missing:
+        text += " Not run (no record): " + ", ".join(missing) + "."
+    return text + ("\n\n" + "\n".join(dict.fromkeys(notes)) if notes else "")
+
+
+#: the record of the README's first command (`more apply`, the knife-handover spec)
+README_RECORD = "readme_knife_handover"
+README_CMD = f"more apply specs/knife_handover.yaml {NOPUB}"
+
+
+def readme_block() -> str:
+    r = report(README_RECORD)
+    if r is None:
+        return (f"The result of this command has no committed record yet (`{README_CMD} --record {README_RECORD}` "
+                "makes it).")
+    t = r["targets"][0]
+    b, e = t["base"], t["edited"]
+    notes: list[str] = []
+    code = code_cell(r, notes, "this run")
+    lat = r.get("latency") or {}
+    same = (lat.get("architecture") or {}).get("same_network")
+    cost = ("at the base policy's inference cost (the same network, the same FLOPs per action chunk)" if same
+            else "(the edited network differs from the base's: see the report)")
+    text = (f"The result, from the committed record `results/records/{README_RECORD}.json` (commit {code}, "
+            f"{b['n']} new knife positions, {minutes((r.get('timing') or {}).get('total_s'))} on "
+            f"{r['environment'].get('cpus', '?')} CPU cores): {t['label'].replace('_', '-')} in "
+            f"{rate(b['completed_in_target'], b['n'])} % of the original policy's rollouts and "
+            f"{rate(e['completed_in_target'], e['n'])} % of the edited policy's, task completion "
+            f"{rate(b['completed'], b['n'])} % -> {rate(e['completed'], e['n'])} % (95 % Wilson intervals), {cost}.")
+    return text + ("\n\n" + "\n".join(notes) if notes else "")
+
+
+def zoo_block() -> str:
+    """Every shipped entry with its recorded evaluations (`more zoo evaluate`), checked against the entry."""
+    from more_framework.zoo.store import ZooStore
+
+    store = ZooStore(ROOT / "zoo")
+    lines = ["| reference | kind | evaluation | rollouts | TCR (95 % CI) | modes of the rollouts | SR per single "
+             "mode | code |", "|---|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for entry in store.list():
+        kind = entry.provenance.get("kind", "?")
+        evals = [x for x in store.evaluations(entry)]
+        if not evals:
+            lines.append(f"| `{entry.ref}` | {kind} | none recorded | | | | | |")
+        for x in evals:
+            if not x["ok"]:
+                lines.append(f"| `{entry.ref}` | {kind} | `{x['id']}`: **{x['problem']}** | | | | | |")
+                continue
+            ev = x["evaluation"]
+            modes = ", ".join(f"{m} {c}" for m, c in sorted(ev["modes"].items()))
+            srs = ", ".join(f"{k} {v['sr']:.0f}" for k, v in ev["targets"].items())
+            lines.append(f"| `{entry.ref}` | {kind} | `{x['id']}` | {ev['n']} | {rate(ev['completed'], ev['n'])} "
+                         f"| {modes} | {srs} | {code_cell(ev, notes, entry.ref + ' ' + x['id'])} |")
+    return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
+
+
+def documents() -> dict[Path, list[tuple[str, str, str]]]:
+    """Every generated block: document -> [(marker, heading written before a new block, content)]."""
+    results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
+               for marker, heading, tables in blocks()]
+    results.append(("labeler", "## Learned labeler: agreement with the geometry rule\n\n", labeler_block()))
+    return {ROOT / "docs" / "results.md": results,
+            ROOT / "README.md": [("readme", "", readme_block())],
+            ROOT / "docs" / "zoo.md": [("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())]}
+
+
+def rendered() -> dict[Path, str]:
+    """The new text of every generated document (the results documents and the benchmark pages)."""
+    import bench_render
+
+    out = {}
+    for doc, items in documents().items():
+        text = doc.read_text()
+        for marker, heading, content in items:
+            begin, end = f"<!-- generated:{marker}:begin -->", f"<!-- generated:{marker}:end -->"
+            text = replace_in_text(text, begin, end, f"{begin}\n\n{content}\n\n{end}", heading)
+        out[doc] = text
+    out.update(bench_render.rendered())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="rewrite the generated tables from the committed run records")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a document differs")
+    a = ap.parse_args(argv)
+    stale = []
+    for path, text in rendered().items():
+        old = path.read_text() if path.exists() else None
+        if old == text:
+            continue
+        stale.append(path)
+        if not a.check:
+            path.write_text(text)
+            print(f"updated {path.relative_to(ROOT)}")
+    if a.check and stale:
+        print("out of date with the records: " + ", ".join(str(p.relative_to(ROOT)) for p in stale)
+              + "; run python scripts/results_table.py")
+        return 1
     return 0
 
 

@@ -40,5 +40,5 @@ eval:
   seeds: 50
   training_seeds: [0]
 publish:
-  name: "knife_handover/pi05-more-{target}"
+  name: "knife_handover/pi05-{method}-{target}"
 output_dir: runs/${name}

@@ -28,5 +28,5 @@ edit:
 eval:
   seeds: 50
 publish:
-  name: "push_pillars/dp-more-{target}"
+  name: "push_pillars/dp-{method}-{target}"
 output_dir: runs/${name}

@@ -46,6 +46,6 @@ eval:
   training_seeds: [0]
 
 publish:
-  name: "push_t/dp-more-{target}"
+  name: "push_t/dp-{method}-{target}"
 
 output_dir: runs/${name}

@@ -29,5 +29,5 @@ eval:
   seeds: 50
   training_seeds: [0]
 publish:
-  name: "push_t/dp-more-rollouts-{target}"
+  name: "push_t/dp-{method}-rollouts-{target}"
 output_dir: runs/${name}

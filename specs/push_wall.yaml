@@ -25,5 +25,5 @@ edit:
 eval:
   seeds: 50
 publish:
-  name: "push_wall/dp-more-{target}"
+  name: "push_wall/dp-{method}-{target}"
 output_dir: runs/${name}

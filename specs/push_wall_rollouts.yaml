@@ -30,5 +30,5 @@ eval:
   seeds: 50
   training_seeds: [0]
 publish:
-  name: "push_wall/dp-more-rollouts-{target}"
+  name: "push_wall/dp-{method}-rollouts-{target}"
 output_dir: runs/${name}

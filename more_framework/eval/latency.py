@@ -32,6 +32,13 @@ def compare_latency(policies: dict, obs: dict[str, torch.Tensor], repeats: int =
                 "times_s": [float(x) for x in v], "cpu_s": cpu[k]} for k, v in times.items()}
 
 
+def ratio_spread(lat: dict, policy: str = "edited", reference: str = "base", clock: str = "wall") -> dict:
+    """The 5th and 95th percentiles of the per-round ratios: the timing noise a ratio must be read against."""
+    key = {"wall": "times_s", "cpu": "cpu_s"}[clock]
+    r = np.asarray(lat[policy][key]) / np.maximum(np.asarray(lat[reference][key]), 1e-9)
+    return {"p05": float(np.percentile(r, 5)), "p95": float(np.percentile(r, 95)), "rounds": int(len(r))}
+
+
 def latency_ratio(lat: dict, policy: str = "edited", reference: str = "base", clock: str = "wall") -> float:
     """The median over rounds of ``policy``'s time over ``reference``'s in the same round (from
     :func:`compare_latency`; ``clock``: ``"wall"`` or ``"cpu"``): robust to load that changes during the

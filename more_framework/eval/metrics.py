@@ -2,10 +2,34 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 
 import numpy as np
+
+#: two-sided 95 % normal quantile of the Wilson score intervals
+Z95 = 1.959963984540054
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate ``k / n``, in percent (``(nan, nan)`` for ``n == 0``)."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return 100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)
+
+
+def pooled_rates(completed_in_target: int, completed: int, n: int) -> dict:
+    """SR and TCR of ``n`` rollouts with their counts and 95 % Wilson intervals."""
+    return {"n": n, "completed": completed, "completed_in_target": completed_in_target,
+            "sr": 100.0 * completed_in_target / n if n else float("nan"),
+            "tcr": 100.0 * completed / n if n else float("nan"),
+            "sr_ci95": list(wilson_interval(completed_in_target, n)),
+            "tcr_ci95": list(wilson_interval(completed, n))}
 
 
 def rollout_summary(successes: Sequence[bool], modes: Sequence[str | None], target: Sequence[str]) -> dict:
@@ -17,11 +41,7 @@ def rollout_summary(successes: Sequence[bool], modes: Sequence[str | None], targ
     completed = sum(bool(x) for x in successes)
     aligned = sum(bool(x) and m in s for x, m in zip(successes, modes))
     return {
-        "n": n,
-        "completed": completed,
-        "completed_in_target": aligned,
-        "sr": 100.0 * aligned / n if n else float("nan"),
-        "tcr": 100.0 * completed / n if n else float("nan"),
+        **pooled_rates(aligned, completed, n),
         "modes": dict(Counter("unlabeled" if m is None else m for m in modes)),
         "modes_completed": dict(Counter("unlabeled" if m is None else m
                                         for x, m in zip(successes, modes) if x)),

@@ -2,7 +2,7 @@
 
 * subset redirect loss  ``L_red = -log sum_{i in S} softmax(z)_i``  (cross-entropy when ``|S| = 1``);
 * source-mode gate      ``M = { x : softmax(z)_{m(x)} < tau }``  (strict), evaluated on the current policy's
-  features and used only to select samples;
+  features and used only to select samples; ``tau >= 1`` is "no gate" (every undesired sample);
 * objective             ``L = E_{D_des}[L_BC] + gamma * E_{D_undes ∩ M}[L_red]``.
 """
 
@@ -30,7 +30,10 @@ def subset_redirect_loss(logits: torch.Tensor, in_target: torch.Tensor) -> torch
 
 
 def source_gate(logits: torch.Tensor, source: torch.Tensor, tau: float) -> torch.Tensor:
-    """``softmax(z)[source] < tau`` per sample (strict), without gradient."""
+    """``softmax(z)[source] < tau`` per sample (strict), without gradient. ``tau >= 1`` disables the gate
+    exactly: every sample passes, also those whose float32 probability rounds to 1.0."""
+    if tau >= 1:
+        return torch.ones(source.shape[0], dtype=torch.bool, device=logits.device)
     with torch.no_grad():
         p = torch.softmax(logits, dim=-1).gather(-1, source.view(-1, 1)).squeeze(-1)
         return p < tau

@@ -146,6 +146,9 @@ class EditMethod(ABC):
     name: ClassVar[str]
     #: ``"edited"``: weights change, inference path unchanged; ``"steered"``: inference itself changes
     kind: ClassVar[str] = "edited"
+    #: the ``kind`` of the zoo entries its policies are published as (``"edited"``, or ``"filtered_retrain"`` for
+    #: a policy trained anew rather than edited)
+    publish_kind: ClassVar[str] = "edited"
     #: backbones it works with; empty means any backbone
     supported_backbones: ClassVar[tuple[str, ...]] = ()
 

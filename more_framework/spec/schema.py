@@ -106,11 +106,48 @@ class EvalSection(_Strict):
     record_rerun: bool = True
 
 
+#: the placeholders an edit spec's ``publish.name`` may use
+PUBLISH_KEYS = ("task", "backbone", "target", "name", "method")
+
+
 class PublishSection(_Strict):
     enabled: bool = True
     zoo: str | None = Field(default=None, description="zoo root to publish to; the spec's zoo if omitted")
-    name: str = Field(default="{task}/{backbone}-more-{target}",
-                      description="entry name; {task}, {backbone}, {target}, {name}, {method} are filled in")
+    name: str = Field(default="{task}/{backbone}-{method}-{target}",
+                      description="entry name '<namespace>/<name>'; {task}, {backbone}, {target}, {name}, {method} "
+                                  "are filled in")
+
+    @field_validator("name")
+    @classmethod
+    def _name_fills(cls, v):
+        check_entry_name(v, PUBLISH_KEYS)
+        return v
+
+
+def check_entry_name(template: str, keys: tuple[str, ...]) -> str:
+    """Fill ``template`` with sample values and check that it is a zoo entry name; raise ValueError naming the
+    unknown placeholder or the bad result (a spec error before any work, not a failure after the edit)."""
+    import string
+
+    from ..zoo.store import ZooError, parse_ref
+
+    try:
+        fields = [f for _, f, _, _ in string.Formatter().parse(template) if f is not None]
+    except ValueError as e:
+        raise ValueError(f"{template!r} is not a valid name template ({e})") from None
+    bad = [f for f in fields if f not in keys]
+    if bad:
+        raise ValueError(f"unknown placeholder {{{bad[0]}}} in {template!r}; allowed: "
+                         + ", ".join("{" + k + "}" for k in keys))
+    sample = template.format(**{k: "x" for k in keys})
+    try:
+        _, _, ver = parse_ref(sample)
+    except ZooError:
+        raise ValueError(f"{template!r} does not make a zoo entry name '<namespace>/<name>' (letters, digits, "
+                         "'_', '.', '-', '+'; no '..', no '/' beyond the one)") from None
+    if ver is not None:
+        raise ValueError(f"{template!r} names a version; versions are assigned by the zoo")
+    return template
 
 
 class TargetCombos(_Strict):

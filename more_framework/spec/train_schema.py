@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
-from .schema import EvalSection, PluginRef, _Strict
+from .schema import EvalSection, PluginRef, _Strict, check_entry_name
 
 
 class BackboneSection(_Strict):
@@ -18,6 +18,12 @@ class TrainPublish(_Strict):
     enabled: bool = True
     zoo: str | None = None
     name: str = Field(min_length=1, description="zoo entry name, e.g. push_t/dp-base")
+
+    @field_validator("name")
+    @classmethod
+    def _entry_name(cls, v):
+        check_entry_name(v, ())
+        return v
 
 
 class TrainSpec(_Strict):

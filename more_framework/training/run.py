@@ -3,8 +3,11 @@ publish it to the zoo with provenance. With ``keep_modes`` this is the filtered-
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
+
+import torch
 
 from ..data.episodes import load_episodes
 from ..data.windows import make_windows
@@ -21,8 +24,21 @@ from ..zoo.store import ZooStore
 from .trainer import TrainRecipe, train_policy
 
 
+def _state_key(spec: TrainSpec, recipe: TrainRecipe, data_fp: str, kept: list[int]) -> str:
+    """What a training snapshot belongs to: everything that changes the weights (not the evaluation, the
+    publishing or where outputs go)."""
+    d = spec.model_dump(mode="json")
+    for k in ("description", "eval", "publish", "state_dir", "output_dir", "targets", "zoo", "name"):
+        d.pop(k, None)
+    d["recipe"] = {k: list(v) if isinstance(v, tuple) else v for k, v in recipe.__dict__.items()
+                   if k not in ("checkpoint_every", "log_every")}
+    d["data_fingerprint"], d["episodes_kept"] = data_fp, kept
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
 def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     t0 = time.time()
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     reg = default_registry()
     try:
         task = reg.create("task", spec.task.name, spec.task.options)
@@ -30,6 +46,9 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
         labeler = reg.create("labeler", spec.labeler.name, spec.labeler.options)
     except PluginError as e:
         raise SpecError(source, [str(e)]) from None
+    # the code that computes this run's numbers, fingerprinted before any of it runs
+    code = code_fingerprint([task, backbone, labeler])
+    environment = environment_info()
     if spec.keep_modes:
         bad = [m for m in spec.keep_modes if m not in task.modes]
         if bad:
@@ -49,6 +68,9 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     console.print(f"[bold]more train[/bold] {spec.name}: {len(episodes)} demonstrations {counts}")
 
     obs_shapes = {k: tuple(v.shape[1:]) for k, v in episodes[0].observations.items()}
+    data_fp = dataset_fingerprint(dataset)
+    # seeded before the model is built: the same spec and seed give the same initial and final weights
+    torch.manual_seed(spec.seed)
     policy = backbone.build(spec.backbone.config, obs_shapes=obs_shapes, action_dim=episodes[0].actions.shape[1])
     windows = make_windows(episodes, policy.n_obs_steps, policy.horizon)
     recipe = TrainRecipe.from_dict({**backbone.default_training(), **spec.training})
@@ -57,8 +79,9 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
         policy.fit_normalizers(windows.obs, windows.action)
     out = find_path(".") / spec.output_dir.format(name=spec.name)
     out.mkdir(parents=True, exist_ok=True)
+    key = _state_key(spec, recipe, data_fp, [k for k in keep])
     summary = train_policy(policy, windows, recipe, seed=spec.seed, state_dir=state_dir,
-                           description=f"train {spec.name}")
+                           description=f"train {spec.name}", state_key=key, code=code)
 
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
     eps = rollout_policy(task, policy, seeds, split=spec.eval.split, sample_seed=spec.seed,
@@ -87,17 +110,24 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
             "parent": None,
             "spec": spec.model_dump(mode="json"),
             "training": {"recipe": recipe.__dict__, "seed": spec.seed, "steps": summary["steps"],
-                         "wall_s": summary["wall_s"], "final_loss": summary["log"][-1]["loss"] if summary["log"]
+                         "wall_s": summary["wall_s"], "segments": summary["segments"], "final_loss": summary["log"][-1]["loss"] if summary["log"]
                          else None},
-            "data": {"dataset": str(spec.dataset), "fingerprint": dataset_fingerprint(dataset),
+            "data": {"dataset": str(spec.dataset), "fingerprint": data_fp,
                      "episodes": counts, "keep_modes": spec.keep_modes},
-            "code": code_fingerprint(),
-            "environment": environment_info(),
+            "code": code,
+            "environment": environment,
             "metrics": metrics,
         }
         entry_ref = zoo.publish(spec.publish.name, lambda d: backbone.save(policy, d), prov).ref
         console.print(f"published {entry_ref}")
-    report = {"name": spec.name, "metrics": metrics, "zoo_entry": entry_ref, "training": summary,
+    report = {"name": spec.name, "kind": "filtered_retrain" if spec.keep_modes else "base",
+              "task": task.name, "backbone": backbone.name, "metrics": metrics, "zoo_entry": entry_ref,
+              "training": summary, "recipe": {k: list(v) if isinstance(v, tuple) else v
+                                              for k, v in recipe.__dict__.items()},
+              "data": {"dataset": str(spec.dataset), "fingerprint": data_fp, "episodes": counts,
+                       "keep_modes": spec.keep_modes},
+              "eval": {"seeds": spec.eval.seeds, "seed_start": spec.eval.seed_start, "split": spec.eval.split},
+              "code": code, "environment": environment, "started": started, "spec": spec.model_dump(mode="json"),
               "wall_s": time.time() - t0}
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     return report

@@ -44,7 +44,8 @@ class TrainRecipe:
         return cls(**d)
 
 
-def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_state, log: list) -> None:
+def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_state, log: list,
+                extra: dict | None = None) -> None:
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
     for i, p in enumerate(ema.shadow_params):
         tensors[f"ema.{i}"] = p.detach().cpu().contiguous()
@@ -60,6 +61,7 @@ def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_st
         "opt_state_keys": {str(pid): sorted(st) for pid, st in opt_state["state"].items()},
         "sched": sched.state_dict(),
         "log": log,
+        **(extra or {}),
     }
     with atomic_directory(path) as tmp:
         save_file(tensors, str(tmp / "state.safetensors"))
@@ -79,12 +81,22 @@ def _load_state(path: Path, policy, ema: EMAModel, opt, sched):
     return meta["step"], tensors["rng"], meta["log"]
 
 
+def read_state_meta(state_dir: Path) -> dict | None:
+    """The metadata of the training snapshot in ``state_dir`` (None if there is none)."""
+    p = Path(state_dir) / "state.json"
+    return json.loads(p.read_text()) if p.exists() else None
+
+
 def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed: int = 0,
-                 state_dir: str | Path | None = None, description: str = "train") -> dict:
+                 state_dir: str | Path | None = None, description: str = "train", state_key: str | None = None,
+                 code: dict | None = None) -> dict:
     """Train ``policy`` in place on ``windows``; at the end its weights are the EMA weights.
 
     With ``state_dir`` a snapshot is written every ``checkpoint_every`` steps and a later call with the same
-    ``state_dir`` resumes from it. Returns a summary with the loss curve."""
+    ``state_dir`` resumes from it; ``state_key`` (a fingerprint of the spec, data and recipe) is stored with the
+    snapshot, and a snapshot with another key is refused rather than resumed. Returns a summary with the loss
+    curve, the total wall time over every segment of an interrupted-and-resumed training, and the segments
+    (each with the commit of the code it ran on, from ``code``)."""
     torch.manual_seed(seed)
     policy.train()
     # a policy that does not subclass the Policy interface trains every parameter
@@ -97,12 +109,20 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
     sched = get_cosine_schedule_with_warmup(opt, recipe.warmup_steps, recipe.steps)
     ema = EMAModel(params, decay=recipe.ema_max_decay, use_ema_warmup=True, power=recipe.ema_power)
     gen = torch.Generator().manual_seed(seed)
-    step, log = 0, []
+    step, log, segments = 0, [], []
     state_dir = Path(state_dir) if state_dir else None
-    if state_dir and (state_dir / "state.json").exists():
+    meta = read_state_meta(state_dir) if state_dir else None
+    if meta is not None:
+        if state_key is not None and meta.get("key") != state_key:
+            raise ValueError(f"{state_dir} holds the training state of another run (its spec, data or recipe "
+                             "differ from this one's); give this run another state_dir, or remove that one if "
+                             "it is no longer needed")
         step, rng, log = _load_state(state_dir, policy, ema, opt, sched)
+        segments = list(meta.get("segments", []))
         gen.set_state(rng)
         console.print(f"resuming training from step {step} ({state_dir})")
+    here = {"start_step": step, "git_commit": (code or {}).get("git_commit"),
+            "git_dirty": (code or {}).get("git_dirty"), "wall_s": 0.0}
     n = len(windows)
     t0, run_loss, run_n = time.time(), 0.0, 0
     with progress_bar(total=recipe.steps, description=description) as bar:
@@ -125,7 +145,10 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
                 bar.update(description=f"{description} loss {run_loss / run_n:.4f}")
                 run_loss, run_n = 0.0, 0
             if state_dir and (step % recipe.checkpoint_every == 0) and step < recipe.steps:
-                _save_state(state_dir, policy, ema, opt, sched, step, gen.get_state(), log)
+                seg = {**here, "end_step": step, "wall_s": time.time() - t0}
+                _save_state(state_dir, policy, ema, opt, sched, step, gen.get_state(), log,
+                            {"key": state_key, "segments": segments + [seg]})
     ema.copy_to(params)
     policy.eval()
-    return {"steps": step, "log": log, "wall_s": time.time() - t0}
+    segments = segments + [{**here, "end_step": step, "wall_s": time.time() - t0}]
+    return {"steps": step, "log": log, "wall_s": float(sum(x["wall_s"] for x in segments)), "segments": segments}

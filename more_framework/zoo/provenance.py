@@ -1,13 +1,25 @@
-"""Fingerprints recorded with every zoo entry: code, data and the run that produced it."""
+"""Fingerprints recorded with every run report and zoo entry: code, data and the run that produced it.
+
+``code_fingerprint`` is taken when a run *starts* (``engine.prepare``, ``more train``), so a record names the code
+that computed its numbers, not the code that happened to be checked out when it finished. It holds the git commit
+and a clean/dirty flag of the checkout, one sha256 per source file of ``more_framework`` and the built-in plugins
+(``files``: the results tables compare these with the checkout to say when a row's code has changed since), and,
+with ``plugins``, the name, version and source sha256 of every plugin package that took part (third-party ones
+included).
+"""
 
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import subprocess
 import sys
 from pathlib import Path
 
 import more_framework
+
+#: hex digits kept per file digest (collisions are irrelevant at this size; records stay small)
+FILE_DIGEST_CHARS = 16
 
 
 def _package_dirs() -> list[Path]:
@@ -21,25 +33,97 @@ def _package_dirs() -> list[Path]:
     return dirs
 
 
-def code_fingerprint() -> dict:
-    """sha256 over the sources of ``more_framework`` and the built-in plugins, plus the git commit if any."""
-    h = hashlib.sha256()
+def repo_root() -> Path:
+    """The checkout the framework is imported from (where its ``.git`` is, in a development install)."""
+    return Path(more_framework.__file__).resolve().parent.parent
+
+
+def source_files() -> dict[str, str]:
+    """``{path relative to the checkout: sha256 prefix}`` of every Python source of the framework and the built-in
+    plugins, in a stable order. The built-in plugins are keyed by their folder in the checkout (``plugins/...``)."""
+    root = repo_root()
+    out = {}
     for d in _package_dirs():
         for f in sorted(d.rglob("*.py")):
-            h.update(str(f.relative_to(d.parent)).encode())
-            h.update(f.read_bytes())
-    out = {"sha256": h.hexdigest(), "version": more_framework.__version__}
-    root = Path(more_framework.__file__).parent.parent
+            if "__pycache__" in f.parts:
+                continue
+            try:
+                key = str(f.resolve().relative_to(root))
+            except ValueError:  # an installed (non-editable) copy: key by the import path
+                key = str(f.relative_to(d.parent))
+            out[key] = hashlib.sha256(f.read_bytes()).hexdigest()[:FILE_DIGEST_CHARS]
+    return out
+
+
+def _git(*args: str) -> str | None:
     try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        if commit:
-            out["git_commit"] = commit
-            out["git_dirty"] = bool(dirty)
+        r = subprocess.run(["git", "-C", str(repo_root()), *args], capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
-        pass
+        return None
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def code_fingerprint(plugins: list | None = None) -> dict:
+    """sha256 over the sources of ``more_framework`` and the built-in plugins, one digest per file, the git
+    commit and dirty flag of the checkout, and the packages of the plugin objects in ``plugins``."""
+    files = source_files()
+    h = hashlib.sha256()
+    for k, v in files.items():
+        h.update(k.encode())
+        h.update(v.encode())
+    out = {"sha256": h.hexdigest(), "version": more_framework.__version__}
+    commit = _git("rev-parse", "HEAD")
+    if commit:
+        out["git_commit"] = commit
+        status = _git("status", "--porcelain", "--untracked-files=no")
+        out["git_dirty"] = bool(status)
+        if status:
+            out["git_dirty_files"] = sorted(line[3:] for line in status.splitlines())[:50]
+    out["files"] = files
+    if plugins:
+        out["plugins"] = plugin_fingerprints(plugins)
+    return out
+
+
+def _distribution_of(module: str) -> tuple[str, str]:
+    top = module.split(".")[0]
+    dists = importlib.metadata.packages_distributions().get(top) or []
+    for d in dists:
+        try:
+            return d, importlib.metadata.version(d)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return top, ""
+
+
+def _module_package_dir(module: str) -> Path | None:
+    mod = sys.modules.get(module)
+    f = getattr(mod, "__file__", None)
+    return Path(f).resolve().parent if f else None
+
+
+def plugin_fingerprints(plugins: list) -> list[dict]:
+    """For each plugin object: its kind and name where it has them, the distribution and version that ship it,
+    and the sha256 of the Python sources of the package folder its class lives in."""
+    out, seen = [], set()
+    for obj in plugins:
+        cls = obj if isinstance(obj, type) else type(obj)
+        module = cls.__module__
+        d = _module_package_dir(module)
+        key = (getattr(cls, "name", cls.__name__), module)
+        if key in seen:
+            continue
+        seen.add(key)
+        dist, version = _distribution_of(module)
+        h = hashlib.sha256()
+        if d is not None:
+            for f in sorted(d.rglob("*.py")):
+                if "__pycache__" not in f.parts:
+                    h.update(str(f.relative_to(d)).encode())
+                    h.update(f.read_bytes())
+        out.append({"name": getattr(cls, "name", cls.__name__), "class": f"{module}.{cls.__qualname__}",
+                    "distribution": dist, "version": version, "package_dir": d.name if d else None,
+                    "sha256": h.hexdigest()})
     return out
 
 
@@ -64,6 +148,19 @@ def episodes_fingerprint(episodes) -> str:
 
 
 def environment_info() -> dict:
+    import platform
+
     import torch
 
-    return {"python": sys.version.split()[0], "torch": torch.__version__, "argv": sys.argv}
+    return {"python": sys.version.split()[0], "torch": torch.__version__, "platform": platform.platform(),
+            "machine": platform.machine(), "cpus": _cpu_count(), "torch_threads": torch.get_num_threads(),
+            "argv": sys.argv}
+
+
+def _cpu_count() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1

@@ -31,6 +31,9 @@ from ..atomic import atomic_directory
 _REF = re.compile(r"^(?P<ns>[A-Za-z0-9_.\-]+)/(?P<name>[A-Za-z0-9_.+\-]+)(@(?P<ver>\d+))?$")
 MANIFEST = "MANIFEST.json"
 PROVENANCE = "provenance.json"
+#: evaluations of ``<ns>/<name>/v<N>`` live in ``<ns>/<name>/evaluations/v<N>/<id>.json``, beside the entry
+EVALUATIONS = "evaluations"
+_EVAL_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 
 class ZooError(LookupError):
@@ -169,6 +172,55 @@ class ZooStore:
             shutil.rmtree(staging, ignore_errors=True)
             raise
         return ZooEntry(f"{ns}/{nm}@{version}", parent / f"v{version}", version)
+
+    # ------------------------------------------------------------------------------------------ evaluations
+    def add_evaluation(self, entry: ZooEntry, eval_id: str, evaluation: dict) -> Path:
+        """Record an evaluation of ``entry`` as a new checksummed file beside it; the entry itself (and so its
+        digest, which children name as their parent's) is never touched. An evaluation of that id is never
+        replaced: evaluate with other settings, or under another id."""
+        if not _EVAL_ID.match(eval_id) or ".." in eval_id:
+            raise ZooError(f"bad evaluation id {eval_id!r}")
+        ns, name, _ = parse_ref(entry.ref)
+        d = self.root / ns / name / EVALUATIONS / f"v{entry.version}"
+        d.mkdir(parents=True, exist_ok=True)
+        body = {"entry": entry.ref, "entry_digest": entry.digest, "id": eval_id, "evaluation": evaluation}
+        text = json.dumps(body, indent=1, sort_keys=True, default=float)
+        doc = {**body, "sha256": hashlib.sha256(text.encode()).hexdigest()}
+        path = d / f"{eval_id}.json"
+        fd, tmp = tempfile.mkstemp(prefix=f".{eval_id}.", dir=d)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
+            os.chmod(tmp, 0o644)  # a shared zoo is read by others
+            os.link(tmp, path)  # atomic, and fails if that evaluation exists
+        except FileExistsError:
+            raise ZooError(f"{entry.ref} already has an evaluation {eval_id!r} ({path}); evaluations are never "
+                           "replaced") from None
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return path
+
+    def evaluations(self, entry: ZooEntry) -> list[dict]:
+        """Every evaluation of ``entry``, each checked: ``ok`` is False (with ``problem``) when its checksum does
+        not match its content or it evaluated other weights than the entry's current ones."""
+        ns, name, _ = parse_ref(entry.ref)
+        d = self.root / ns / name / EVALUATIONS / f"v{entry.version}"
+        out = []
+        for f in sorted(d.glob("*.json")) if d.is_dir() else []:
+            try:
+                doc = json.loads(f.read_text())
+                body = {k: doc[k] for k in ("entry", "entry_digest", "id", "evaluation")}
+                text = json.dumps(body, indent=1, sort_keys=True, default=float)
+                problem = None
+                if hashlib.sha256(text.encode()).hexdigest() != doc.get("sha256"):
+                    problem = "checksum mismatch"
+                elif body["entry_digest"] != entry.digest:
+                    problem = "evaluated other weights (entry digest differs)"
+                out.append({**body, "path": str(f), "ok": problem is None, "problem": problem})
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                out.append({"id": f.stem, "path": str(f), "ok": False, "problem": f"unreadable ({e})"})
+        return out
 
     def fetch(self, ref: str, dest: str | Path) -> Path:
         """Export a verified entry to ``dest`` (a new directory): the checkpoint, its provenance and manifest."""

@@ -25,6 +25,7 @@ class FilteredRetrainMethod(EditMethod):
 
     name = "filtered_retrain"
     kind = "edited"
+    publish_kind = "filtered_retrain"
 
     def __init__(self, dataset: str | None = None, steps: int | None = None, labeler: str | None = None):
         self.dataset, self.steps, self.labeler = dataset, steps, labeler

@@ -1,0 +1,117 @@
+"""Run records: the small, committed JSON files that every published number is generated from.
+
+A record is the run's own report (``report.json`` of ``more apply``, ``compare.json`` of ``more compare``, the
+training report of ``more train``, an evaluation of ``more zoo evaluate``) with the bulky parts left out (artifact
+paths), wrapped with the command that made it. The report already carries the code fingerprint taken when the
+run started (commit, clean/dirty flag, one digest per source file, the plugin packages that took part), the full
+resolved spec, the environment and the zoo digests of what it loaded, so the record is enough to check a number
+against the code that produced it. ``scripts/results_table.py`` builds every results table from these files.
+
+Records live in ``results/records/<name>.json`` of the checkout. Writing one never replaces an existing record
+unless asked to (``overwrite=True``); the file is written to a temporary sibling and renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+FORMAT = "more-record/1"
+KINDS = ("apply", "compare", "train", "zoo_evaluate", "benchmark", "labeler_agreement")
+_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
+#: keys of a report that point into the run's output directory (pictures, recordings): not part of a record
+_DROP = ("artifacts", "paths")
+
+
+class RecordError(ValueError):
+    """A record name, kind or file that cannot be used; the message says why."""
+
+
+def records_dir(root: str | Path | None = None) -> Path:
+    if root is not None:
+        return Path(root)
+    from .zoo.provenance import repo_root
+
+    return repo_root() / "results" / "records"
+
+
+def record_path(name: str, root: str | Path | None = None) -> Path:
+    if not _NAME.match(name) or ".." in name:
+        raise RecordError(f"bad record name {name!r}: letters, digits, '_', '.', '-' only")
+    return records_dir(root) / f"{name}.json"
+
+
+def check_writable(name: str, root: str | Path | None = None, overwrite: bool = False) -> Path:
+    """Called before a run starts: the record's path, refused if a record of that name exists (unless
+    ``overwrite``) or its folder cannot be written."""
+    path = record_path(name, root)
+    if path.exists() and not overwrite:
+        raise RecordError(f"record {name!r} exists ({path}); choose another name or pass --overwrite-record")
+    d = path.parent
+    probe = d
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise RecordError(f"cannot write records to {d}")
+    return path
+
+
+def compact(report: dict) -> dict:
+    """The report without what only makes sense beside the run's output directory."""
+    return {k: v for k, v in report.items() if k not in _DROP}
+
+
+def make_record(report: dict, kind: str, name: str) -> dict:
+    if kind not in KINDS:
+        raise RecordError(f"unknown record kind {kind!r}; kinds: {', '.join(KINDS)}")
+    return {"format": FORMAT, "name": name, "kind": kind, "command": " ".join(_command()),
+            "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "report": compact(report)}
+
+
+def _command() -> list[str]:
+    argv = list(sys.argv)
+    if argv and argv[0].endswith("/more"):
+        argv[0] = "more"
+    return argv
+
+
+def write_record(report: dict, kind: str, name: str, root: str | Path | None = None,
+                 overwrite: bool = False) -> Path:
+    """Write ``results/records/<name>.json`` atomically; never replaces a record unless ``overwrite``."""
+    path = check_writable(name, root, overwrite)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(make_record(report, kind, name), indent=1, default=float, sort_keys=False) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)  # readable by everyone who reads the checkout
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)  # fails if a record appeared meanwhile: never replaced silently
+            os.unlink(tmp)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_record(name: str, root: str | Path | None = None) -> dict | None:
+    """The record ``name`` (None if there is none); a file that is not a record is an error."""
+    path = record_path(name, root)
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RecordError(f"{path} is not valid JSON: {e}") from None
+    if rec.get("format") != FORMAT or "report" not in rec:
+        raise RecordError(f"{path} is not a {FORMAT} record")
+    return rec

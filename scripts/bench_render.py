@@ -1,0 +1,79 @@
+"""The markdown page of a benchmark result, rendered from its JSON record (benchmarks/results/NAME.json).
+
+`benchmarks/bench_edit.py` writes the JSON and calls this; `scripts/results_table.py` re-renders every page, so
+a page never holds a number its record does not.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from record_tables import code_cell  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def _ratio_sentence(lat: dict, spread: dict | None) -> str:
+    """Whether the measured ratio is within the measured spread of per-round ratios around 1."""
+    if not spread:
+        return ""
+    lo, hi = spread["p05"], spread["p95"]
+    inside = lo <= 1.0 <= hi
+    return (f" The per-round ratios spread from {lo:.3f} to {hi:.3f} (5th-95th percentile); 1 lies "
+            + ("inside that spread, so the measured ratio differs from 1 by no more than the timing noise."
+               if inside else "outside it: the difference is larger than the timing noise of this run."))
+
+
+def render(out: dict, name: str) -> str:
+    m, code = out["machine"], out.get("code") or {}
+    notes: list[str] = []
+    commit = code_cell(out, notes, name) if code else "not recorded"
+    arch = out.get("architecture") or {}
+    same = arch.get("same_network")
+    flops = out["flops_per_chunk_batch1"]
+    lat1 = out["latency_batch1"]
+    md = [
+        f"# Benchmark `{name}`: MoRE edit of `{out['spec']}` toward `{out['target']}`", "",
+        f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']} (1-minute load average "
+        f"{m['load_average_1min_at_end']:.1f} at the end: wall times include any concurrent work; the latency ratio "
+        f"interleaves the two policies). Base policy `{out['base']}` ({out['parameters'] / 1e6:.2f} M parameters). "
+        f"Command: `python benchmarks/bench_edit.py {out['spec']} {out['target']} {name}` ({out['date']}; code "
+        f"{commit}).", "",
+        "| quantity | value |", "|---|---|",
+        f"| classifier fit (feature caching + training) | {out['classifier_fit_s']:.1f} s |",
+        f"| MoRE edit, {out['edit']['steps']} steps, batch {out['edit']['batch_size']} per term | "
+        f"{out['edit']['wall_s']:.1f} s ({1e3 * out['edit']['s_per_step']:.0f} ms/step) |",
+        f"| evaluation, {out['eval']['rollouts']} closed-loop rollouts ({out['eval']['env_steps']} env steps), batched "
+        f"| {out['eval']['wall_s']:.1f} s |",
+        f"| FLOPs per action chunk, batch 1: base / edited (exact count) | {flops['base'] / 1e6:.2f} M / "
+        f"{flops['edited'] / 1e6:.2f} M (ratio {flops['edited'] / flops['base']:.3f}) |",
+        f"| latency, batch 1: base / edited | {lat1['base_ms']:.2f} ms / {lat1['edited_ms']:.2f} ms |",
+        f"| **latency ratio edited / base, batch 1** (median of per-round ratios) | **{lat1['ratio']:.3f}** |",
+        f"| latency ratio edited / base, batch 1, CPU time of the call | {lat1['cpu_ratio']:.3f} |",
+        f"| latency ratio edited / base, batch 50 (wall / CPU time) | {out['latency_batch50']['ratio']:.3f} / "
+        f"{out['latency_batch50']['cpu_ratio']:.3f} |", "",
+    ]
+    if arch:
+        md.append(("The edited checkpoint is the base policy's network with other weights: the same state-dict keys, "
+                   "shapes, dtypes and FLOPs per action chunk." if same else
+                   "The edited checkpoint is **not** the base policy's network: " + ", ".join(
+                       k for k, v in arch.items() if k != "same_network" and not v) + " differ.")
+                  + _ratio_sentence(lat1, out.get("latency_batch1_spread")))
+    else:
+        md.append("This record has no architecture comparison; it makes no claim about the edited network.")
+    md.append("")
+    if notes:
+        md += notes + [""]
+    return "\n".join(md)
+
+
+def rendered() -> dict[Path, str]:
+    out = {}
+    for j in sorted(RESULTS.glob("*.json")):
+        out[j.with_suffix(".md")] = render(json.loads(j.read_text()), j.stem)
+    return out

@@ -1,0 +1,97 @@
+"""Building blocks of the generated tables: reading committed run records, rates with 95 % Wilson intervals,
+and whether the code a record ran on still is the code of this checkout.
+
+A row's record is stale when a source file it depends on differs from the checkout's: every computational module
+of ``more_framework`` (all but the presentation modules in ``PRESENTATION``) and the plugin folders whose classes
+took part in the run (``code.plugins`` of the record). A stale or dirty record is still shown, marked, with the
+files that changed, so a reader sees which numbers were made by other code.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from more_framework.eval.metrics import wilson_interval  # noqa: E402
+from more_framework.records import load_record  # noqa: E402
+from more_framework.zoo.provenance import source_files  # noqa: E402
+
+#: framework modules that format, print or record results without computing them
+PRESENTATION = ("more_framework/cli.py", "more_framework/records.py", "more_framework/progress.py",
+                "more_framework/report/", "more_framework/zoo/provenance.py")
+
+_CURRENT: dict[str, str] | None = None
+
+
+def current_files() -> dict[str, str]:
+    global _CURRENT
+    if _CURRENT is None:
+        _CURRENT = source_files()
+    return _CURRENT
+
+
+def report(name: str) -> dict | None:
+    rec = load_record(name)
+    return None if rec is None else rec["report"]
+
+
+def _plugin_prefixes(code: dict) -> list[str]:
+    """The checkout folders (or, for plugins/methods, the modules) of the built-in plugins that took part."""
+    out = []
+    for p in code.get("plugins", []):
+        parts = p.get("class", "").split(".")
+        if len(parts) < 3 or parts[0] != "more_plugins":
+            continue
+        if parts[1] == "methods" and len(parts) >= 4:  # one folder holds every method: depend on its own module
+            sub = Path("plugins", "methods", parts[2])
+            out.append(f"{sub}/" if (ROOT / sub).is_dir() else f"{sub}.py")
+        else:
+            out.append(f"plugins/{parts[1]}/")
+    return sorted(set(out))
+
+
+def depends_on(path: str, code: dict) -> bool:
+    if path.startswith("more_framework/"):
+        return not any(path == x or (x.endswith("/") and path.startswith(x)) for x in PRESENTATION)
+    return any(path == x or (x.endswith("/") and path.startswith(x)) for x in _plugin_prefixes(code))
+
+
+def changed_files(rep: dict) -> list[str]:
+    """Source files the record's numbers depend on that differ from (or are missing in, or new in) the checkout."""
+    code = rep.get("code") or {}
+    then = {k: v for k, v in (code.get("files") or {}).items() if depends_on(k, code)}
+    now = {k: v for k, v in current_files().items() if depends_on(k, code)}
+    if not then:
+        return ["(the record has no per-file code fingerprint)"]
+    return sorted(k for k in set(then) | set(now) if then.get(k) != now.get(k))
+
+
+def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
+    """``abc1234``, ``+dirty`` if the tree was dirty at the run's start, ``†`` if code changed since (a note
+    names the files)."""
+    if rep is None:
+        return ""
+    code = rep.get("code") or {}
+    commit = (code.get("git_commit") or "unknown")[:7]
+    cell = commit + (" (dirty tree)" if code.get("git_dirty") else "")
+    changed = changed_files(rep)
+    if changed:
+        cell += " †"
+        shown = ", ".join(changed[:6]) + (f" and {len(changed) - 6} more" if len(changed) > 6 else "")
+        notes.append(f"† {label}: ran on {commit}; its code has changed since in {shown}.")
+    return cell
+
+
+def rate(k: int, n: int) -> str:
+    """``92.3 (88.1-95.2)``: the rate in percent with its 95 % Wilson interval."""
+    lo, hi = wilson_interval(k, n)
+    return f"{100.0 * k / n:.1f} ({lo:.1f}-{hi:.1f})"
+
+
+def minutes(seconds: float | None) -> str:
+    if seconds is None:
+        return ""
+    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
