@@ -29,6 +29,7 @@ from more_framework.engine import compare_architecture, load_editing_data, loade
 from more_framework.eval.latency import compare_latency, count_flops, latency_ratio, ratio_spread  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.plugin_api.interfaces import MethodContext  # noqa: E402
+from more_framework.records import modules_used  # noqa: E402
 from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec  # noqa: E402
 from more_framework.zoo.provenance import code_fingerprint  # noqa: E402
@@ -96,7 +97,7 @@ def main(argv: list[str]) -> int:
         "architecture": compare_architecture(base, res.policy, flops),
         "latency_batch1_spread": ratio_spread(lat1),
         "date": time.strftime("%Y-%m-%d"),
-        "code": code, "started": started, "loaded": loaded_checkpoints(r),
+        "code": code, "started": started, "loaded": loaded_checkpoints(r), "modules_used": modules_used(),
     }
     res_dir = ROOT / "benchmarks" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)

@@ -89,13 +89,19 @@ def apply(
 
 
 def _print_summary(report: dict) -> None:
-    t = Table(title=f"{report['name']}: SR / TCR (%)")
-    for c in ("target S", "base SR", "base TCR", "MoRE SR", "MoRE TCR", "rollouts", "zoo entry"):
+    t = Table(title=f"{report['name']}: SR / TCR (%, 95 % Wilson interval)")
+    for c in ("target S", "base SR", "base TCR", f"{report['method']} SR", f"{report['method']} TCR", "rollouts",
+              "zoo entry"):
         t.add_column(c)
+
+    def ci(row: dict, key: str) -> str:
+        lo, hi = row.get(f"{key}_ci95") or (float("nan"), float("nan"))
+        return f"{row[key]:.1f} [{lo:.0f}, {hi:.0f}]"
+
     for row in report["targets"]:
         b, e = row["base"], row["edited"]
-        t.add_row(row["label"], f"{b['sr']:.1f}", f"{b['tcr']:.1f}", f"{e['sr']:.1f}", f"{e['tcr']:.1f}",
-                  str(e["n"]), row.get("zoo_entry") or "-")
+        t.add_row(row["label"], ci(b, "sr"), ci(b, "tcr"), ci(e, "sr"), ci(e, "tcr"), f"{b['n']} / {e['n']}",
+                  row.get("zoo_entry") or "-")
     console.print(t)
     lat = report.get("latency")
     if lat:

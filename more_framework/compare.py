@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from .engine import MethodRun, loaded_checkpoints, prepare, run_method  # noqa: E402
+from .eval.metrics import wilson_interval  # noqa: E402
 from .plugin_api.manager import default_registry  # noqa: E402
 from .progress import console  # noqa: E402
 from .report.plots import plot_rollouts  # noqa: E402
@@ -36,6 +37,14 @@ def _counts(row: dict) -> dict:
 def _seed_counts(s: dict) -> dict:
     return {k: s[k] for k in ("training_seed", "n", "completed", "completed_in_target", "sr", "tcr", "modes")
             if k in s}
+
+
+def _rate(v: dict, key: str) -> str:
+    """A per-target rate with its 95 % Wilson interval and the rollouts behind it."""
+    if key not in v:
+        return f"{v['sr' if key == 'completed_in_target' else 'tcr']:.1f}"
+    lo, hi = wilson_interval(v[key], v["n"])
+    return f"{100 * v[key] / v['n']:.1f} [{lo:.0f}, {hi:.0f}] (n {v['n']})"
 
 
 def _fmt(d: dict) -> str:
@@ -101,11 +110,13 @@ def _markdown(rep: dict, path: Path) -> None:
     L = [f"# Method comparison `{rep['name']}`", "",
          f"Task `{rep['task']}`, backbone `{rep['backbone']}`, targets {', '.join(rep['targets'])}; "
          f"{rep['eval_seeds']} held-out initial states per target, training seeds {rep['training_seeds']}.", "",
-         "| method | kind | SR Avg / Max | TCR Avg / Max | latency vs base | edit s / target | per target SR/TCR |",
+         "| method | kind | SR Avg / Max | TCR Avg / Max | latency vs base | edit s / target "
+         "| per target SR / TCR [95 % Wilson interval] (rollouts) |",
          "|---|---|---|---|---|---|---|"]
     for r in rep["rows"]:
         lat = "-" if r["latency_ratio"] is None else f"{r['latency_ratio']:.2f}x"
-        per = ", ".join(f"{k} {v['sr']:.1f}/{v['tcr']:.1f}" for k, v in r["per_target"].items())
+        per = ", ".join(f"{k} {_rate(v, 'completed_in_target')} / {_rate(v, 'completed')}"
+                        for k, v in r["per_target"].items())
         L.append(f"| {r['method']} | {r['kind']} | {_fmt(r['sr'])} | {_fmt(r['tcr'])} | {lat} | "
                  f"{r['edit_s_per_target']:.0f} | {per} |")
     L += ["", "`edited`: new weights, the base policy's inference path; `steered`: inference itself changes.",

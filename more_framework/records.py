@@ -66,11 +66,33 @@ def compact(report: dict) -> dict:
     return {k: v for k, v in report.items() if k not in _DROP}
 
 
+def modules_used() -> list[str]:
+    """The source files (relative to the checkout) of every framework and built-in plugin module this process has
+    imported: what a run's numbers can depend on. Called when the run's record is written, after all its work."""
+    from .zoo.provenance import repo_root
+
+    root = repo_root()
+    out = set()
+    for mod in list(sys.modules.values()):
+        f = getattr(mod, "__file__", None)
+        if not f:
+            continue
+        try:
+            rel = Path(f).resolve().relative_to(root)
+        except ValueError:
+            continue
+        if rel.parts and rel.parts[0] in ("more_framework", "plugins") and rel.suffix == ".py":
+            out.add(str(rel))
+    return sorted(out)
+
+
 def make_record(report: dict, kind: str, name: str) -> dict:
     if kind not in KINDS:
         raise RecordError(f"unknown record kind {kind!r}; kinds: {', '.join(KINDS)}")
+    rep = compact(report)
+    rep.setdefault("modules_used", modules_used())
     return {"format": FORMAT, "name": name, "kind": kind, "command": " ".join(_command()),
-            "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "report": compact(report)}
+            "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "report": rep}
 
 
 def _command() -> list[str]:

@@ -1,9 +1,10 @@
 """Building blocks of the generated tables: reading committed run records, rates with 95 % Wilson intervals,
 and whether the code a record ran on still is the code of this checkout.
 
-A row's record is stale when a source file it depends on differs from the checkout's: every computational module
-of ``more_framework`` (all but the presentation modules in ``PRESENTATION``) and the plugin folders whose classes
-took part in the run (``code.plugins`` of the record). A stale or dirty record is still shown, marked, with the
+A row's record is stale when a source file it depends on differs from the checkout's: the framework and plugin
+modules the run imported (``modules_used``, recorded at its end), less the presentation modules in
+``PRESENTATION``; for a record without that list, every computational module of ``more_framework`` and the plugin
+folders whose classes took part in the run (``code.plugins``). A stale or dirty record is still shown, marked, with the
 files that changed, so a reader sees which numbers were made by other code.
 """
 
@@ -55,18 +56,32 @@ def _plugin_prefixes(code: dict) -> list[str]:
 
 def depends_on(path: str, code: dict) -> bool:
     if path.startswith("more_framework/"):
-        return not any(path == x or (x.endswith("/") and path.startswith(x)) for x in PRESENTATION)
+        return not _presentation(path)
     return any(path == x or (x.endswith("/") and path.startswith(x)) for x in _plugin_prefixes(code))
 
 
 def changed_files(rep: dict) -> list[str]:
-    """Source files the record's numbers depend on that differ from (or are missing in, or new in) the checkout."""
+    """Source files the record's numbers depend on that differ from (or are missing in) the checkout.
+
+    With ``modules_used`` (the modules the run imported, recorded at its end) those are the dependencies, less
+    the presentation modules; without it (older records), every computational module of the framework and the
+    folders of the plugins that took part, including files added since."""
     code = rep.get("code") or {}
-    then = {k: v for k, v in (code.get("files") or {}).items() if depends_on(k, code)}
-    now = {k: v for k, v in current_files().items() if depends_on(k, code)}
-    if not then:
+    files = code.get("files") or {}
+    if not files:
         return ["(the record has no per-file code fingerprint)"]
+    now = current_files()
+    used = rep.get("modules_used")
+    if used is not None:
+        deps = [k for k in used if not _presentation(k)]
+        return sorted(k for k in deps if files.get(k) != now.get(k))
+    then = {k: v for k, v in files.items() if depends_on(k, code)}
+    now = {k: v for k, v in now.items() if depends_on(k, code)}
     return sorted(k for k in set(then) | set(now) if then.get(k) != now.get(k))
+
+
+def _presentation(path: str) -> bool:
+    return any(path == x or (x.endswith("/") and path.startswith(x)) for x in PRESENTATION)
 
 
 def code_cell(rep: dict | None, notes: list[str], label: str) -> str:

@@ -66,6 +66,17 @@ def test_tiny_edit_end_to_end(workspace):
         assert [h["step"] for h in hist] == [0, 4, 8]
     assert rep["editing_data"]["episodes"] == {"left": 5, "right": 5}
     assert rep["latency"]["ratio"] > 0
+    # the evidence a record needs: the code as the run started, what it loaded, intervals and counts
+    assert len(rep["code"]["files"]) > 50 and "more_framework/engine.py" in rep["code"]["files"]
+    assert {p["name"] for p in rep["code"]["plugins"]} >= {"push_t", "diffusion_policy", "more"}
+    assert rep["loaded"] == {"push_t/dp-base@1": ZooStore(ws / "zoo").resolve("push_t/dp-base@1").digest}
+    for t in rep["targets"]:
+        lo, hi = t["edited"]["sr_ci95"]
+        assert lo - 1e-9 <= t["edited"]["sr"] <= hi + 1e-9 and t["edited"]["completed"] <= t["edited"]["n"]
+    pooled = rep["summary"]["edited"]["pooled"]
+    assert pooled["n"] == 6 and pooled["completed"] == sum(t["edited"]["completed"] for t in rep["targets"])
+    assert rep["latency"]["architecture"]["same_network"] is True
+    assert "the same FLOPs per action chunk (compared in this run)" in res.report_md.read_text()
     for art in ("plot", "rerun", "json"):
         assert Path(rep["artifacts"][art]).stat().st_size > 0
     assert "| left |" in res.report_md.read_text()
@@ -106,6 +117,60 @@ def test_cli_apply_prints_report_paths(workspace):
     rep = json.loads((ws / "cli" / "report.json").read_text())
     assert rep["editing_data"]["episodes"] == {"left": 3, "right": 3}
     assert (ws / "generated" / "meta.json").exists()
+
+
+def test_zoo_evaluate_records_a_checksummed_evaluation_beside_the_entry(workspace, tmp_path):
+    from more_framework.eval.zoo_evaluate import evaluate_entry
+    from more_framework.records import load_record, write_record
+    from more_framework.zoo.store import ZooError
+
+    ws, _ = workspace
+    store = ZooStore(ws / "zoo")
+    entry = store.resolve("push_t/dp-base@1")
+    digest, files = entry.digest, sorted(p.name for p in entry.path.iterdir())
+    rep = evaluate_entry(store, "push_t/dp-base@1", seeds=2, seed_start=500, split="eval")
+    assert rep["n"] == 2 and set(rep["targets"]) == {"left", "right"} and rep["entry_digest"] == digest
+    assert rep["code"]["git_commit"] and "files" in rep["code"]
+    # the entry is untouched; the evaluation lies beside it and checks out
+    assert entry.digest == digest and sorted(p.name for p in entry.path.iterdir()) == files
+    store.verify(entry)
+    (ev,) = store.evaluations(entry)
+    assert ev["ok"] and ev["evaluation"]["targets"]["left"]["n"] == 2
+    with pytest.raises(ZooError, match="never replaced"):
+        evaluate_entry(store, "push_t/dp-base@1", seeds=2, seed_start=500, split="eval")
+    # a record of it goes where the tables read it, and is never overwritten unless asked
+    path = write_record(rep, "zoo_evaluate", "t_eval", root=tmp_path)
+    assert load_record("t_eval", root=tmp_path)["report"]["entry"] == "push_t/dp-base@1"
+    with pytest.raises(ValueError, match="exists"):
+        write_record(rep, "zoo_evaluate", "t_eval", root=tmp_path)
+    assert path.stat().st_mode & 0o044 == 0o044  # readable by others (a shared checkout)
+    # tampering with an evaluation is seen
+    f = Path(ev["path"])
+    f.write_text(f.read_text().replace('"n": 2', '"n": 3', 1))
+    (bad,) = store.evaluations(entry)
+    assert not bad["ok"] and bad["problem"] == "checksum mismatch"
+
+
+def test_more_train_is_bit_identical_for_a_seed_and_refuses_another_runs_state(workspace, tmp_path,
+                                                                                 train_tiny_base):
+    from safetensors.torch import load_file
+
+    ws, first = workspace
+    again = train_tiny_base(
+        "push_t_dp_base", tmp_path, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
+        "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2", "task.options.max_episode_steps=24")
+    a = load_file(str(ZooStore(ws / "zoo").resolve("push_t/dp-base@1").path / "model.safetensors"))
+    b = load_file(str(ZooStore(tmp_path / "zoo").resolve("push_t/dp-base@1").path / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # the total wall time and the code of every segment are recorded
+    assert again["training"]["wall_s"] == pytest.approx(sum(s["wall_s"] for s in again["training"]["segments"]))
+    assert again["code"]["git_commit"] and again["started"]
+    # the same state directory with another data filter is another run's state: refused, not resumed
+    with pytest.raises(ValueError, match="another run"):
+        train_tiny_base(
+            "push_t_dp_base", tmp_path, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
+            "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2",
+            "task.options.max_episode_steps=24", "keep_modes=[left]", "publish.name=push_t/dp-filtered-left")
 
 
 def test_fetch_exports_a_deployable_policy(workspace, tmp_path):

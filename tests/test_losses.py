@@ -52,6 +52,15 @@ def test_gate_is_strict():
     assert source_gate(z, src, tau=1.0).tolist() == [True, True, True]
 
 
+def test_tau_one_disables_the_gate_exactly():
+    """A source-mode probability that rounds to 1.0 in float32 still passes at tau = 1 ("no gate")."""
+    z = torch.tensor([[40.0, 0.0], [0.0, 0.0]])
+    src = torch.tensor([0, 0])
+    assert torch.softmax(z, -1)[0, 0].item() == 1.0  # p < 1 would exclude it
+    assert source_gate(z, src, tau=1.0).tolist() == [True, True]
+    assert source_gate(z, src, tau=0.999).tolist() == [False, True]
+
+
 def test_objective_averages_redirect_over_gated_samples_only():
     retain = torch.tensor([0.2, 0.4])
     red = torch.tensor([1.0, 3.0, 100.0])

@@ -1,5 +1,6 @@
 """Spec loading: omegaconf overrides and interpolation, pydantic validation, one-screen errors."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -100,3 +101,22 @@ def test_every_shipped_spec_resolves_against_the_shipped_zoo():
         r = resolve_spec(load_spec(path), source=str(path))
         assert r.base_entry is not None and r.base_path.is_dir(), path
         assert set(load_spec(path).modes) <= set(r.task.modes), path
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("../x", "does not make a zoo entry name"),
+    ("push_t/{nokey}", "unknown placeholder {nokey}"),
+    ("push_t/a@2", "names a version"),
+    ("noslash", "does not make a zoo entry name"),
+])
+def test_publish_name_is_checked_before_any_work(name, expected):
+    with pytest.raises(SpecError, match=re.escape(expected)):
+        load_spec(SPEC, [f"publish.name={name}"])
+
+
+def test_compare_publish_needs_method_in_the_name():
+    from more_framework.compare import compare_methods
+
+    s = load_spec(SPEC, ["publish.name=push_t/dp-{target}"])
+    with pytest.raises(ValueError, match="has no {method}"):
+        compare_methods(s, ["more", "cpl"], publish=True)

@@ -1,0 +1,160 @@
+"""The evidence rules: tables regenerate from the committed records, a record says when its code changed,
+rates carry Wilson intervals, records are never overwritten silently."""
+
+import copy
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import record_tables  # noqa: E402
+import results_table  # noqa: E402
+
+from more_framework.eval.metrics import pooled_rates, wilson_interval  # noqa: E402
+from more_framework.records import RecordError, check_writable, load_record, write_record  # noqa: E402
+from more_framework.zoo.provenance import code_fingerprint  # noqa: E402
+
+
+def test_every_generated_document_matches_the_committed_records():
+    """`python scripts/results_table.py` would change nothing: every number in docs/results.md, docs/zoo.md,
+    README.md and benchmarks/results/*.md is what the records in results/records (and the zoo's evaluations)
+    give, with every stale record marked as such."""
+    assert results_table.main(["--check"]) == 0, "run `python scripts/results_table.py` and commit the result"
+
+
+def test_wilson_interval_known_values():
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 27.75), abs=0.01)
+    assert wilson_interval(10, 10) == pytest.approx((72.25, 100.0), abs=0.01)
+    assert wilson_interval(5, 10) == pytest.approx((23.66, 76.34), abs=0.01)
+    assert wilson_interval(48, 50) == pytest.approx((86.5, 98.9), abs=0.1)
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))
+    r = pooled_rates(45, 49, 50)
+    assert r["sr"] == 90.0 and r["tcr"] == 98.0 and r["sr_ci95"][0] < 90.0 < r["sr_ci95"][1]
+
+
+def _report(**code_changes) -> dict:
+    from more_framework.plugin_api.manager import default_registry
+
+    reg = default_registry()
+    code = code_fingerprint([reg.create("task", "push_t"), reg.create("backbone", "diffusion_policy")])
+    code["files"].update(code_changes)
+    return {"code": code}
+
+
+def test_a_record_is_marked_when_code_it_depends_on_has_changed():
+    fresh = _report()
+    assert record_tables.changed_files(fresh) == []
+    notes = []
+    assert "†" not in record_tables.code_cell(fresh, notes, "row") and notes == []
+    # a computational module of the framework and a plugin that took part: marked, with the file named
+    stale = _report(**{"more_framework/method/edit.py": "0" * 16, "plugins/push_t/env.py": "1" * 16})
+    assert record_tables.changed_files(stale) == ["more_framework/method/edit.py", "plugins/push_t/env.py"]
+    cell = record_tables.code_cell(stale, notes, "MoRE row")
+    assert cell.endswith("†") and "more_framework/method/edit.py" in notes[0] and "MoRE row" in notes[0]
+    # presentation code, and a plugin that did not take part, do not make the numbers stale
+    other = _report(**{"more_framework/cli.py": "2" * 16, "more_framework/report/markdown.py": "3" * 16,
+                       "plugins/knife_handover/env.py": "4" * 16})
+    assert record_tables.changed_files(other) == []
+    # a file the run had that is gone now also counts
+    gone = _report(**{"more_framework/method/old_module.py": "5" * 16})
+    assert record_tables.changed_files(gone) == ["more_framework/method/old_module.py"]
+
+
+def test_with_the_modules_a_run_used_only_those_count():
+    rep = _report(**{"more_framework/compare.py": "6" * 16, "more_framework/method/edit.py": "7" * 16})
+    rep["modules_used"] = ["more_framework/engine.py", "more_framework/method/edit.py", "more_framework/cli.py"]
+    assert record_tables.changed_files(rep) == ["more_framework/method/edit.py"]
+    from more_framework.records import modules_used
+
+    used = modules_used()
+    assert "more_framework/records.py" in used and all(u.endswith(".py") for u in used)
+
+
+def test_a_run_on_a_dirty_tree_says_so():
+    rep = _report()
+    rep["code"]["git_dirty"] = True
+    assert "(dirty tree)" in record_tables.code_cell(rep, [], "row")
+
+
+def test_table_rows_read_records_and_carry_intervals(tmp_path, monkeypatch):
+    """A table row built from an apply record: Avg / Max, pooled rates with intervals, per-target intervals."""
+    from more_framework.eval.metrics import rollout_summary
+
+    code = _report()["code"]
+    targets = []
+    for label, k in (("left", 45), ("right", 40)):
+        base = rollout_summary([True] * 50, ["left"] * 25 + ["right"] * 25, (label,))
+        ed = rollout_summary([True] * 49 + [False], [label] * k + ["x"] * (50 - k), (label,))
+        targets.append({"label": label, "base": base, "edited": ed})
+    rep = {"targets": targets, "code": code, "timing": {"total_s": 600.0},
+           "latency": {"ratio": 1.01, "flops": {"base": 10, "edited": 10},
+                       "architecture": {"same_network": True}}}
+    write_record(rep, "apply", "demo_run", root=tmp_path)
+    monkeypatch.setattr(record_tables, "load_record", lambda name: load_record(name, root=tmp_path))
+    monkeypatch.setattr(results_table, "report", record_tables.report)
+    rows = [results_table.Row("Original policy", "demo_run", "base", "more apply x"),
+            results_table.Row("MoRE", "demo_run", "edited", "more apply x", "98.3 / 100.0 | 98.7 / 100.0"),
+            results_table.Row("missing", "no_such_run", "edited", "more apply y")]
+    text = results_table.table(rows)
+    line = next(x for x in text.splitlines() if x.startswith("| MoRE |"))
+    assert "| 85.0 / 90.0 |" in line  # SR Avg / Max over targets: 45/50 and 40/50
+    assert rate_str(85, 100) in line and "left 90.0 (" in line
+    assert "(same network and FLOPs)" in line and "| 10 min |" in line
+    assert "| missing | not run |" in text and "--record no_such_run" in text
+    # the generated sentences follow the numbers: 85 % vs the original's 50 %, the paper's 98.3 above our interval
+    assert "SR 85.0 is higher than the original's 50.0" in text
+    assert "the paper's SR Avg 98.3 lies above our pooled interval" in text
+
+
+def rate_str(k, n):
+    return record_tables.rate(k, n)
+
+
+def test_records_are_never_overwritten_unless_asked(tmp_path):
+    write_record({"x": 1}, "apply", "r1", root=tmp_path)
+    with pytest.raises(RecordError, match="exists"):
+        check_writable("r1", root=tmp_path)
+    with pytest.raises(RecordError, match="exists"):
+        write_record({"x": 2}, "apply", "r1", root=tmp_path)
+    assert load_record("r1", root=tmp_path)["report"]["x"] == 1
+    write_record({"x": 3}, "apply", "r1", root=tmp_path, overwrite=True)
+    assert load_record("r1", root=tmp_path)["report"]["x"] == 3
+    for bad in ("../up", "a/b", ""):
+        with pytest.raises(RecordError, match="bad record name"):
+            check_writable(bad, root=tmp_path)
+    (tmp_path / "broken.json").write_text("{not json")
+    with pytest.raises(RecordError, match="not valid JSON"):
+        load_record("broken", root=tmp_path)
+    assert not list(tmp_path.glob(".*"))  # no temporary files left
+
+
+def test_committed_records_are_small_and_carry_their_start_commit():
+    records = sorted((ROOT / "results" / "records").glob("*.json"))
+    assert sum(p.stat().st_size for p in records) < 2_000_000
+    for p in records:
+        rec = load_record(p.stem, root=p.parent)
+        code = rec["report"].get("code") or {}
+        assert code.get("git_commit") and "git_dirty" in code and code.get("files"), p.name
+
+
+def test_benchmark_pages_are_rendered_from_their_records():
+    import bench_render
+
+    for md, text in bench_render.rendered().items():
+        assert md.read_text() == text, f"{md} differs from its record; run python scripts/results_table.py"
+
+
+def test_readme_block_is_conditional_on_the_architecture_comparison(monkeypatch):
+    rep = {"targets": [{"label": "handle_first",
+                        "base": pooled_rates(24, 50, 50), "edited": pooled_rates(48, 49, 50)}],
+           "code": _report()["code"], "timing": {"total_s": 300}, "environment": {"cpus": 2},
+           "latency": {"architecture": {"same_network": False}}}
+    monkeypatch.setattr(results_table, "report", lambda name: copy.deepcopy(rep))
+    text = results_table.readme_block()
+    assert "differs from the base" in text and "same FLOPs" not in text
+    rep["latency"]["architecture"]["same_network"] = True
+    assert "the same FLOPs per action chunk" in results_table.readme_block()
