@@ -340,7 +340,7 @@ def blocks() -> list:
         ]),
         ("knife", "## Knife handover (generated)\n\n", [
             ("Knife handover (π0.5-architecture VLA, 2 -> 1, targets handle-first and blade-first)",
-             table(KNIFE_ROWS, "paper (real robot)")),
+             table(KNIFE_ROWS, "paper (real robot; ours: sim analogue)")),
         ]),
     ]
 
