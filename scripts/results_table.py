@@ -48,7 +48,7 @@ def _filtered(task: str, modes: tuple[str, ...], steps: int, extra: str, paper: 
 
 
 # ------------------------------------------------------------------------------------------------------ Push-T
-_PT = f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS}"
+_PT = f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS} {NOPUB}"
 _PT_MORE = "98.3 / 100.0 | 98.7 / 100.0"
 _PT_CPL = "90.3 / 96.0 | 94.0 / 100.0"
 PUSH_T_ROWS = [
@@ -56,9 +56,9 @@ PUSH_T_ROWS = [
     Row("MoRE (demos 40L + 56R, gamma 0.005 as in the paper)", "push_t_demos", "edited", _PT,
         _PT_MORE),
     Row("MoRE (demos 40L + 56R, gamma 0.02: the spec)", "push_t_gamma0.02", "edited",
-        f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}", _PT_MORE),
+        f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS} {NOPUB}", _PT_MORE),
     Row("MoRE (rollouts)", "push_t_rollouts3", "edited",
-        f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS}", "88.0 / 98.0 | 88.0 / 98.0"),
+        f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS} {NOPUB}", "88.0 / 98.0 | 88.0 / 98.0"),
     Row("CPL (alpha 0.1, BC 25: the defaults)", "push_t_compare_cpl", "compare:cpl",
         f"more compare specs/push_t.yaml name=push_t_compare_cpl {SEEDS} --methods cpl", _PT_CPL),
     Row("CPL (alpha 1, no BC: the first defaults)", "push_t_compare", "compare:cpl",
@@ -74,21 +74,21 @@ PUSH_T_ROWS = [
 ABLATION_ROWS = [
     Row("MoRE (full)", "push_t_demos", "edited", _PT, "84.3 / 95.3 | 84.7 / -"),
     Row("retain only", "push_t_retain_only", "edited",
-        f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {G5} {SEEDS}", "49.0 / - | 100.0 / -"),
+        f"more apply specs/push_t.yaml name=push_t_retain_only edit.redirect=false {G5} {SEEDS} {NOPUB}", "49.0 / - | 100.0 / -"),
     Row("redirect only", "push_t_redirect_only", "edited",
-        f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {G5} {SEEDS}",
+        f"more apply specs/push_t.yaml name=push_t_redirect_only edit.retain=false {G5} {SEEDS} {NOPUB}",
         "27.0 / - | 53.0 / -"),
 ]
 _PAPER_TAU = {0.2: "80.3", 0.5: "80.7", 0.7: "80.7", 1.0: "72.7"}
 TAU_ROWS = [Row(f"tau = {t}", "push_t_demos", "edited", _PT, f"{_PAPER_TAU[t]} / - | - / -")
             if t == 0.5 else
             Row(f"tau = {t}", f"push_t_tau{t}", "edited",
-                f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS}", f"{_PAPER_TAU[t]} / - | - / -")
+                f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS} {NOPUB}", f"{_PAPER_TAU[t]} / - | - / -")
             for t in (0.2, 0.5, 0.7, 1.0)]
 GAMMA_ROWS = [
     Row("gamma = 0.005 (the paper's)", "push_t_demos", "edited", _PT),
     Row("gamma = 0.02 (the spec's)", "push_t_gamma0.02", "edited",
-        f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS}"),
+        f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS} {NOPUB}"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
