@@ -67,7 +67,7 @@ PUSH_T_ROWS = [
     Row("DynaGuide", "push_t_compare", "compare:dynaguide",
         f"more compare specs/push_t.yaml name=push_t_compare {SEEDS} --methods cpl,dynaguide "
         "-o cpl.alpha=1 -o cpl.bc_coeff=0", "49.7 / 52.7 | 100.0 / 100.0"),
-    _filtered("push_t", ("left", "right"), 12000, "publish.name=push_t/dp-filtered-{left,right}",
+    _filtered("push_t", ("left", "right"), 12000, f"publish.name=push_t/dp-filtered-{{left,right}} {NOPUB}",
               "100.0 / 100.0 | 100.0 / 100.0"),
 ]
 # the paper ran its ablations on other tasks: retain/redirect-only on the Quadruped, the tau sweep on Push-Wall
@@ -397,6 +397,12 @@ def zoo_block() -> str:
     from more_framework.zoo.store import ZooStore
 
     store = ZooStore(ROOT / "zoo")
+    # the record of each `more zoo evaluate --record` run holds the modules it imported: the precise staleness check
+    used = {}
+    for f in sorted((ROOT / "results" / "records").glob("*.json")):
+        rec = report(f.stem) or {}
+        if "zoo_evaluation" in rec and "modules_used" in rec:
+            used[(rec["entry"], rec["zoo_evaluation"]["id"])] = rec["modules_used"]
     lines = ["| reference | kind | evaluation | rollouts | TCR (95 % CI) | modes of the rollouts | SR per single "
              "mode | code |", "|---|---|---|---|---|---|---|---|"]
     notes: list[str] = []
@@ -409,7 +415,9 @@ def zoo_block() -> str:
             if not x["ok"]:
                 lines.append(f"| `{entry.ref}` | {kind} | `{x['id']}`: **{x['problem']}** | | | | | |")
                 continue
-            ev = x["evaluation"]
+            ev = dict(x["evaluation"])
+            if (entry.ref, x["id"]) in used:
+                ev.setdefault("modules_used", used[(entry.ref, x["id"])])
             modes = ", ".join(f"{m} {c}" for m, c in sorted(ev["modes"].items()))
             srs = ", ".join(f"{k} {v['sr']:.0f}" for k, v in ev["targets"].items())
             lines.append(f"| `{entry.ref}` | {kind} | `{x['id']}` | {ev['n']} | {rate(ev['completed'], ev['n'])} "

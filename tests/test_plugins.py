@@ -79,3 +79,24 @@ def test_incompatible_feature_extractor_fails_at_resolve(example_site, monkeypat
     assert "features.name: feature extractor 'dp_action_reconstruction' does not support backbone 'mlp_policy'" \
         in msg
     assert "extractors for 'mlp_policy': mlp_chunk" in msg
+
+
+def test_code_fingerprint_names_third_party_plugin_packages(example_site, monkeypatch):
+    """A run's code fingerprint covers the plugin packages that took part, third-party ones included: their
+    distribution, version and the sha256 of their sources."""
+    import hashlib
+
+    from more_framework.zoo.provenance import code_fingerprint
+
+    monkeypatch.syspath_prepend(str(example_site))
+    reg = Registry()
+    backbone = reg.create("backbone", "mlp_policy")
+    (fp,) = code_fingerprint([backbone])["plugins"]
+    assert fp["distribution"] == "more-mlp-policy" and fp["version"] == "0.1.0"
+    pkg = example_site / "more_mlp_policy"
+    h = hashlib.sha256()
+    for f in sorted(pkg.rglob("*.py")):
+        if "__pycache__" not in f.parts:
+            h.update(str(f.relative_to(pkg)).encode())
+            h.update(f.read_bytes())
+    assert fp["sha256"] == h.hexdigest()
