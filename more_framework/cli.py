@@ -64,6 +64,8 @@ def apply(
     record: str | None = typer.Option(None, "--record", help="also write the run's record to "
                                       "results/records/NAME.json (the results tables read these)"),
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="run even if output_dir holds an earlier run's "
+                                   "report (moved to output_dir/superseded/; same as overwrite=true)"),
 ):
     """Run a MoRE edit: classifier -> gated edit -> closed-loop evaluation -> zoo + report."""
     from .engine import run_spec
@@ -73,6 +75,8 @@ def apply(
     if spec is not None and "=" in spec and not spec.endswith((".yaml", ".yml")):
         overrides.insert(0, spec)
         spec = None
+    if overwrite:
+        overrides.append("overwrite=true")
     path = Path(spec) if spec else _default_spec()
     try:
         s = load_spec(path, overrides)
@@ -184,13 +188,18 @@ def demos(
     per_mode: list[str] = typer.Option(..., "--per-mode", help="MODE=N, repeatable"),
     seed: int = typer.Option(0, help="seed of the reset draws"),
     split: str = typer.Option("demo", help="reset distribution"),
+    overwrite: bool = typer.Option(False, "--overwrite",
+                                   help="replace an existing --out directory (once the new dataset is complete)"),
 ):
     """Generate scripted demonstrations with per-episode mode annotations."""
+    from .atomic import check_output_dir
     from .data.demos import generate_demos
     from .data.episodes import save_episodes
     from .plugin_api.manager import default_registry
 
     try:
+        # before any demonstration is generated: never write over a directory that was not asked to be replaced
+        check_output_dir(out, overwrite, allow="pass --overwrite to replace it")
         t = default_registry().create("task", task)
         counts = {}
         for item in per_mode:
@@ -199,7 +208,7 @@ def demos(
                 raise ValueError(f"--per-mode takes MODE=N, got {item!r}")
             counts[m] = int(n)
         eps, stats = generate_demos(t, counts, seed=seed, split=split)
-        save_episodes(eps, out, task=t.name, modes=list(t.modes),
+        save_episodes(eps, out, task=t.name, modes=list(t.modes), overwrite=overwrite,
                       info={"generator": "scripted expert", "seed": seed, "split": split, "stats": stats,
                             "command": " ".join(sys.argv)})
     except _errors() as e:
@@ -218,20 +227,41 @@ def plugins():
         t.add_column(c)
     for info in reg.all():
         t.add_row(info.kind, info.name, f"{info.provider} {info.version}".strip(), info.doc)
+    for b in reg.broken:
+        t.add_row("[red]broken[/red]", b.source, f"{b.provider} {b.version}".strip(), f"[red]{b.reason}[/red]")
     console.print(t)
+    if reg.broken:
+        console.print(f"[red]{len(reg.broken)} plugin(s) could not be loaded[/red]; everything else works. Fix or "
+                      "uninstall the package named above.")
 
 
 @spec_app.command("validate")
-def spec_validate(spec: str, overrides: list[str] | None = typer.Argument(None)):
-    """Check a spec: schema, plugins, modes, base checkpoint, data (no work is done)."""
-    from .resolve import resolve_spec
+def spec_validate(
+    spec: str,
+    overrides: list[str] | None = typer.Argument(None),
+    overwrite: bool = typer.Option(False, "--overwrite", help="as `more apply --overwrite` (overwrite=true)"),
+    contract: bool = typer.Option(True, "--contract/--no-contract",
+                                  help="load the base policy and check the backbone and feature extractor against "
+                                       "the plugin contract on a tiny batch (docs/plugins.md)"),
+):
+    """Check a spec as `more apply` does before any work: schema, plugins, modes, task options, base checkpoint
+    (verified), data, the zoo and the entry names it publishes to, the output directory, and the plugin contract
+    of the backbone and feature extractor on a tiny batch of the task's resets (no edit is run)."""
+    from .plugin_api.contract import check_contract
+    from .resolve import check_outputs, resolve_spec
     from .spec.loader import load_spec
 
     try:
-        s = load_spec(Path(spec), list(overrides or []))
+        s = load_spec(Path(spec), list(overrides or []) + (["overwrite=true"] if overwrite else []))
         r = resolve_spec(s, source=spec)
+        check_outputs(s, source=spec)
+        report = check_contract(r.task, r.backbone, r.extractor, r.load_base(), split=s.eval.split) \
+            if contract else None
     except _errors() as e:
         _fail(e)
+    if report is not None:
+        console.print("contract: " + "; ".join(report.checks + [f"skipped {x}" for x in report.skipped]),
+                      highlight=False)
     console.print(f"[green]ok[/green] {spec}: task {r.task.name}, backbone {r.backbone.name}, "
                   f"features {r.extractor.name}, labeler {r.labeler.name}, targets "
                   + ", ".join("{" + ", ".join(t) + "}" for t in s.target_sets()))
@@ -254,20 +284,50 @@ def _zoo(root: str | None):
 
 @zoo_app.command("list")
 def zoo_list(zoo: str | None = typer.Option(None, help="zoo root (default ./zoo or $MORE_ZOO)")):
-    """List zoo entries."""
+    """List zoo entries, each checked (checksums, provenance, parent digest); the kind and other metadata are
+    shown as the entry's own only when it verifies. Exits with 1 if any entry fails."""
     store = _zoo(zoo)
     t = Table(title=f"zoo {store.root}")
-    for c in ("entry", "kind", "backbone", "parent", "SR / TCR", "created"):
-        t.add_column(c)
-    for e in store.list():
-        p = e.provenance
-        m = p.get("metrics", {})
+    for c in ("entry", "status", "kind", "backbone", "parent", "SR / TCR", "created"):
+        t.add_column(c, overflow="fold")
+    checks = store.check()
+    for c in checks:
+        t.add_row(*_zoo_row(c))
+    console.print(t)
+    bad = [c for c in checks if not c.ok]
+    if bad:
+        console.print(f"[bold red]{len(bad)} of {len(checks)} entries failed verification[/bold red]; do not use "
+                      "them (their metadata is shown marked unverified)", highlight=False)
+        raise typer.Exit(1)
+
+
+def _zoo_row(c) -> list[str]:
+    """One table row: an unverified entry's kind is withheld and its other metadata marked ``(unverified)``;
+    every value read from the entry is escaped (it may hold rich markup)."""
+    from rich.markup import escape
+
+    p = c.provenance if isinstance(c.provenance, dict) else {}
+    mark = "" if c.ok else " (unverified)"
+
+    def field(value) -> str:
+        return escape(f"{value}{mark}" if value not in (None, "-", "?") else str(value or "?"))
+
+    parent = p.get("parent")
+    parent = parent.get("ref", "-") if isinstance(parent, dict) else "-"
+    status = "[green]ok[/green]" if c.ok else f"[red]FAILED[/red]: {escape(str(c.problem))}"
+    kind = escape(str(p.get("kind", "?"))) if c.ok else "-"
+    return [escape(c.entry.ref), status, kind, field(p.get("backbone", "?")), field(parent),
+            field(_zoo_perf(p.get("metrics"))), field(p.get("created", "?"))]
+
+
+def _zoo_perf(m) -> str:
+    """``SR / TCR`` from an entry's metrics ("-" when absent or malformed)."""
+    try:
         sr = m.get("sr")
         sr = sr.get("avg") if isinstance(sr, dict) else sr
-        perf = f"{sr:.1f} / {m['tcr']:.1f}" if sr is not None and m.get("tcr") is not None else "-"
-        parent = (p.get("parent") or {}).get("ref", "-") if isinstance(p.get("parent"), dict) else "-"
-        t.add_row(e.ref, p.get("kind", "?"), p.get("backbone", "?"), parent, perf, p.get("created", "?"))
-    console.print(t)
+        return f"{float(sr):.1f} / {float(m['tcr']):.1f}" if sr is not None and m.get("tcr") is not None else "-"
+    except (AttributeError, TypeError, ValueError, KeyError):
+        return "-"
 
 
 @zoo_app.command("show")
@@ -317,6 +377,37 @@ def zoo_fetch(ref: str, dest: Path, zoo: str | None = typer.Option(None)):
     except _errors() as err:
         _fail(err)
     console.print(f"exported {ref} to {d}")
+
+
+@app.command("inspect")
+def inspect_cmd(
+    directory: str = typer.Argument(..., help="a checkpoint directory (ours, LeRobot or openpi), or zoo:REF"),
+    device: str = typer.Option("cuda", help="device the memory estimate is for"),
+    dtype: str = typer.Option("bfloat16", help="dtype the memory estimate is for"),
+    batch_size: int = typer.Option(32, help="edit batch size the activation estimate is for"),
+    gradient_checkpointing: bool = typer.Option(False, help="estimate with gradient checkpointing"),
+    backbone: str | None = typer.Option(None, help="backbone plugin (default: detected from the checkpoint)"),
+    as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    zoo: str | None = typer.Option(None, help="zoo root for zoo:REF (default ./zoo or $MORE_ZOO)"),
+):
+    """Describe a checkpoint without allocating its weights: layout, backbone, dimensions, statistics and
+    tokenizer found or needed, parameters, and the memory an edit needs on DEVICE in DTYPE."""
+    from .inspect import inspect_checkpoint
+
+    try:
+        path = _zoo(zoo).resolve(directory).path if directory.startswith("zoo:") else Path(directory)
+        if not path.is_dir():
+            raise FileNotFoundError(f"{directory} is not a checkpoint directory")
+        summary = inspect_checkpoint(path, device=device, dtype=dtype, batch_size=batch_size,
+                                     gradient_checkpointing=gradient_checkpointing, backbone=backbone)
+    except _errors() as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(summary.to_dict(), indent=2, default=str))
+    else:
+        console.print(summary.format(), markup=False, highlight=False)
+    if not summary.loadable:
+        raise typer.Exit(1)
 
 
 def main():

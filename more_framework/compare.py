@@ -90,8 +90,7 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
               "training_seeds": list(spec.eval.training_seeds), "rows": rows, "base_sr": base_sr,
               "base_latency_ms": runs[0].latency["base_ms"] if runs and runs[0].latency else None,
               "wall_s": time.time() - t0, "editing_data": p.data.summary,
-              "base": {"checkpoint": p.resolved.base_entry.ref if p.resolved.base_entry else str(p.resolved.base_path),
-                       "digest": p.resolved.base_entry.digest if p.resolved.base_entry else None},
+              "base": {"checkpoint": p.resolved.base_ref, "digest": p.resolved.base_digest},
               "code": p.code, "environment": p.environment, "started": p.started,
               "loaded": loaded_checkpoints(p.resolved), "spec": p.spec_dict}
     (out / "compare.json").write_text(json.dumps(report, indent=2, default=float))

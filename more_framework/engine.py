@@ -1,12 +1,25 @@
 """The engine: spec -> resolved plugins -> labeled editing data -> method (MoRE by default) per target -> closed-loop
-eval -> zoo + report. Each stage lives in its own module; this file only wires them, in one direction."""
+eval -> zoo + report. Each stage lives in its own module; this file only wires them, in one direction.
+
+A run claims its output directory before any work: it checks it (:func:`more_framework.resolve.check_outputs`:
+writable, no earlier run's report or spec there unless ``overwrite``), takes an exclusive ``flock`` on
+``output_dir/.more.lock`` that it holds until it ends (a concurrent run with the same ``output_dir`` fails at
+once), moves an earlier run's report and spec to ``output_dir/superseded/<time>/`` (nothing is deleted, and no
+old report is ever left beside a new spec), and writes ``spec.resolved.json``. A run that fails after that still
+writes ``report.json``/``report.md`` with the work done (evaluated targets, published entries) and a ``failed``
+field, then re-raises.
+"""
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
@@ -15,14 +28,26 @@ from .data.editing import EditingData, build_editing_data
 from .eval.latency import compare_latency, count_flops, latency_ratio
 from .eval.metrics import avg_max, pooled_rates, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
+from .plugin_api.contract import check_contract
 from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
 from .report.frames import image_keys, save_frames
 from .report.markdown import write_markdown
 from .report.plots import plot_rollouts
 from .report.rerun_log import record_rollouts
-from .resolve import Resolved, find_path, resolve_spec
-from .spec.loader import spec_to_dict
+from .resolve import (
+    LOCK_FILE,
+    RUN_FILES,
+    Resolved,
+    check_outputs,
+    find_path,
+    in_use_message,
+    output_path,
+    publish_name,
+    publish_zoo,
+    resolve_spec,
+)
+from .spec.loader import SpecError, spec_to_dict
 from .spec.schema import EditSpec, target_label
 from .zoo.provenance import code_fingerprint, environment_info
 
@@ -52,6 +77,14 @@ class Prepared:
     code: dict = field(default_factory=dict)  # the code fingerprint taken when the run started
     environment: dict = field(default_factory=dict)
     started: str = ""
+    #: the open lock file of ``out`` (flock held while it is open); :meth:`release` closes it
+    lock: IO | None = None
+
+    def release(self) -> None:
+        """Release the output directory's lock (also released when this object is collected)."""
+        if self.lock is not None:
+            self.lock.close()
+            self.lock = None
 
 
 @dataclass
@@ -67,44 +100,152 @@ class MethodRun:
 
 
 def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> Prepared:
+    """Resolve, claim the output directory, load the base policy and the editing data, evaluate the base policy.
+    A failure after the claim writes a failure report, releases the directory and re-raises."""
     r = resolved or resolve_spec(spec, source=source)
     # the fingerprint of the code that computes this run's numbers, taken before any of it runs
     code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    torch.manual_seed(spec.seed)
-    out = find_path(".") / spec.output_dir.format(name=spec.name)
-    out.mkdir(parents=True, exist_ok=True)
     spec_dict = spec_to_dict(spec)
-    (out / "spec.resolved.json").write_text(json.dumps(spec_dict, indent=2))
-    console.print(f"[bold]more[/bold] {spec.name}: task {r.task.name}, backbone {r.backbone.name}, "
-                  f"base {r.base_entry.ref if r.base_entry else r.base_path}")
-    base = r.load_base()
-    timing = {}
-    data = load_editing_data(r, spec, base, timing)
-    console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
-                  f"{data.summary['val_windows']} held-out windows")
-    seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
-    # the base policy is evaluated once per training seed (that seed also drives the edited policies' sampling
-    # noise), and its rows pool those rollouts
-    t = time.time()
-    all_eps, all_modes = [], []
-    for ts in spec.eval.training_seeds:
-        eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
-                             description=f"eval: base policy (sampling seed {ts})")
-        all_eps += eps
-        all_modes += [r.task.geometry_mode(e) for e in eps]
-    timing["eval_base_s"] = time.time() - t
-    base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
-    base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
+    out, lock = claim_output_dir(spec, source)
+    timing: dict = {}
+    try:
+        write_atomic(out / "spec.resolved.json", json.dumps(spec_dict, indent=2))
+        torch.manual_seed(spec.seed)
+        console.print(f"[bold]more[/bold] {spec.name}: task {r.task.name}, backbone {r.backbone.name}, "
+                      f"base {r.base_ref}")
+        base = r.load_base()
+        # the plugin contract on a tiny batch of real resets, before the expensive steps; its random draws do not
+        # touch the run's global random state
+        with torch.random.fork_rng(devices=[]):
+            check_contract(r.task, r.backbone, r.extractor, base, split=spec.eval.split)
+        data = load_editing_data(r, spec, base, timing)
+        console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
+                      f"{data.summary['val_windows']} held-out windows")
+        seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
+        # the base policy is evaluated once per training seed (that seed also drives the edited policies'
+        # sampling noise), and its rows pool those rollouts
+        t = time.time()
+        all_eps, all_modes = [], []
+        for ts in spec.eval.training_seeds:
+            eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
+                                 description=f"eval: base policy (sampling seed {ts})")
+            all_eps += eps
+            all_modes += [r.task.geometry_mode(e) for e in eps]
+        timing["eval_base_s"] = time.time() - t
+        base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
+        base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
+    except BaseException as err:
+        write_failure_report(out, spec, r, err, "loading the base policy and editing data, evaluating the base",
+                             code=code, started=started, spec_dict=spec_dict, timing=timing)
+        lock.close()
+        raise
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
-                    environment_info(), started)
+                    environment_info(), started, lock)
+
+
+def claim_output_dir(spec: EditSpec, source: str = "<spec>") -> tuple[Path, IO]:
+    """Check the output directory, create it, take its lock and move an earlier run's files aside; returns the
+    directory and the open lock file (the lock lasts while it is open). SpecError when another run holds the
+    lock or an earlier run's files are there without ``overwrite``."""
+    check_outputs(spec, source)
+    out = output_path(spec)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = open(out / LOCK_FILE, "a")
+    except OSError as e:
+        raise SpecError(source, [f"output_dir: cannot create {out} ({e.strerror or e})"]) from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.close()
+        raise SpecError(source, [f"output_dir: {in_use_message(out)}"]) from None
+    try:
+        check_outputs(spec, source, check_lock=False)  # again under the lock: another run may have ended there
+        supersede(out)
+    except BaseException:
+        lock.close()
+        raise
+    return out, lock
+
+
+def supersede(out: Path) -> Path | None:
+    """Move an earlier run's report and spec into ``out/superseded/<time>/`` (renames: atomic, nothing deleted),
+    the report first, so that no old report is ever beside the new run's spec. Returns the folder, if any."""
+    names = [n for n in ("report.json", "report.md", *RUN_FILES) if (out / n).exists()]
+    names = list(dict.fromkeys(names))
+    if not names:
+        return None
+    dest = out / "superseded" / f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
+    dest.mkdir(parents=True, exist_ok=False)
+    for n in names:
+        os.replace(out / n, dest / n)
+    console.print(f"output_dir: the earlier run's {', '.join(names)} moved to {dest}")
+    return dest
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to a temporary sibling and rename it onto ``path``: a reader sees the old file or the new
+    one, never half of one."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_failure_report(out: Path, spec: EditSpec, r: Resolved, err: BaseException, stage: str, *, code: dict,
+                         started: str, spec_dict: dict, done: list | None = None, timing: dict | None = None,
+                         method: EditMethod | None = None) -> Path:
+    """``report.json``/``report.md`` of a run that failed: what it had done (each evaluated target, published
+    entries) and the error under ``failed``. Never raises: the original error is what the caller re-raises."""
+    done = list(done or [])
+    method = method or r.method
+    report = {
+        "name": spec.name, "description": spec.description, "task": r.task.name, "modes": list(spec.modes),
+        "backbone": r.backbone.name, "method": method.name, "method_kind": method.kind,
+        "base": {"checkpoint": r.base_ref, "digest": r.base_digest},
+        "failed": {"stage": stage, "error": f"{type(err).__name__}: {err}"},
+        "completed": done, "published": [d["zoo_entry"] for d in done if d.get("zoo_entry")],
+        "timing": timing or {}, "code": code, "environment": environment_info(), "started": started,
+        "loaded": loaded_checkpoints(r), "spec": spec_dict,
+    }
+    jpath = out / "report.json"
+    try:
+        write_atomic(jpath, json.dumps(report, indent=2, default=str))
+        write_atomic(out / "report.md", _failure_markdown(report))
+        console.print(f"[bold red]run failed[/bold red] during {stage}; the report of the work done: {jpath}",
+                      highlight=False)
+    except Exception as e:  # the failure report must not hide the failure
+        console.print(f"[bold red]run failed[/bold red] and its report could not be written ({e})", highlight=False)
+    return jpath
+
+
+def _failure_markdown(rep: dict) -> str:
+    L = [f"# MoRE run `{rep['name']}`: FAILED", "", f"The run failed during {rep['failed']['stage']}:", "",
+         f"    {rep['failed']['error']}", "", f"- base policy: `{rep['base']['checkpoint']}` ({rep['backbone']})",
+         f"- method: `{rep['method']}`", "", "## Completed before the failure", ""]
+    if rep["completed"]:
+        L += ["| target S | training seed | edited SR | edited TCR | rollouts | zoo entry |", "|---|---|---|---|---|---|"]
+        for d in rep["completed"]:
+            e = d["edited"]
+            L.append(f"| {d['label']} | {d['training_seed']} | {e['sr']:.1f} | {e['tcr']:.1f} | {e['n']} | "
+                     f"{d.get('zoo_entry') or '-'} |")
+    else:
+        L.append("No target was edited and evaluated.")
+    return "\n".join(L + [""])
 
 
 def loaded_checkpoints(r: Resolved) -> dict:
-    """The zoo digests (sha256 of the manifest) of what a run loaded, by reference."""
-    if r.base_entry is None:
-        return {str(r.base_path): None}
-    return {r.base_entry.ref: r.base_entry.digest}
+    """The digests of what a run loaded, by reference: a zoo entry's (sha256 of its manifest), or a checkpoint
+    directory's (its manifest's, or computed over its files when it has none)."""
+    return {r.base_ref: r.base_digest}
 
 
 def load_editing_data(r: Resolved, spec: EditSpec, base, timing: dict | None = None) -> EditingData:
@@ -161,17 +302,15 @@ def compare_architecture(base, policy, flops: dict) -> dict:
 
 def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dict, training_seed: int) -> str:
     r, spec = p.resolved, p.resolved.spec
-    zoo = r.zoo if spec.publish.zoo is None else type(r.zoo)(find_path(spec.publish.zoo))
-    name = spec.publish.name.format(task=r.task.name, backbone=r.backbone.name, target=target_label(target),
-                                    name=spec.name, method=method.name)
+    zoo = publish_zoo(spec, r.zoo)
+    name = publish_name(spec, r.task, r.backbone, method, target)
     prov = {
         "kind": getattr(method, "publish_kind", "edited"),
         "method": method.name,
         "backbone": r.backbone.name,
         "task": r.task.name,
         "target": list(target),
-        "parent": {"ref": r.base_entry.ref if r.base_entry else str(r.base_path),
-                   "digest": r.base_entry.digest if r.base_entry else None},
+        "parent": {"ref": r.base_ref, "digest": r.base_digest},
         "spec": p.spec_dict,
         "training_seed": training_seed,
         "data": {"fingerprint": p.data.fingerprint, **p.data.summary},
@@ -182,8 +321,11 @@ def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dic
     return zoo.publish(name, lambda d: r.backbone.save(policy, d), prov).ref
 
 
-def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodRun:
-    """One method over every target and training seed, each result evaluated on the same held-out seeds."""
+def run_method(p: Prepared, method: EditMethod, publish: bool = True, done: list | None = None) -> MethodRun:
+    """One method over every target and training seed, each result evaluated on the same held-out seeds. Each
+    evaluated target is appended to ``done`` as it completes (with its zoo entry once published), so that a
+    failure later in the run can still report it."""
+    done = [] if done is None else done
     r, spec = p.resolved, p.resolved.spec
     ctx = MethodContext(r, p.base, p.data, p.spec_dict)
     targets = spec.target_sets()
@@ -207,6 +349,9 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodR
             summ = rollout_summary([e.success for e in eps], modes, target)
             summ.update(training_seed=ts, edit={"wall_s": out.wall_s, **out.info})
             per_target[target].append(summ)
+            record = {"target": list(target), "label": target_label(target), "training_seed": ts, "edited": summ,
+                      "zoo_entry": None}
+            done.append(record)
             console.print(f"  {method.name} -> {target_label(target)} (seed {ts}): SR {summ['sr']:.1f}  "
                           f"TCR {summ['tcr']:.1f}  modes {summ['modes']}")
             if ts == spec.eval.training_seeds[0]:
@@ -218,6 +363,7 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodR
                         "sr": summ["sr"], "tcr": summ["tcr"], "n": summ["n"],
                         "base_sr": p.base_rows[target]["sr"], "base_tcr": p.base_rows[target]["tcr"],
                         "eval_seeds": [p.seeds[0], p.seeds[-1]]}, ts)
+                    record["zoo_entry"] = published[target]
     rows = []
     for target in targets:
         runs = per_target[target]
@@ -238,12 +384,29 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True) -> MethodR
 
 
 def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> RunResult:
-    """``more apply``: the spec's method (MoRE unless ``method.name`` says otherwise) on every target."""
+    """``more apply``: the spec's method (MoRE unless ``method.name`` says otherwise) on every target. A failure
+    after the output directory is claimed still writes the report of the work done (``failed``), then
+    re-raises; the directory's lock is released either way."""
     t_start = time.time()
     p = prepare(spec, source, resolved)
-    r = p.resolved
+    done: list = []
+    stage = "the edit and evaluation of the targets"
+    try:
+        mr = run_method(p, p.resolved.method, done=done)
+        stage = "the report (plots, frames, recording)"
+        return _report(p, mr, t_start)
+    except BaseException as err:
+        write_failure_report(p.out, spec, p.resolved, err, stage, code=p.code, started=p.started,
+                             spec_dict=p.spec_dict, done=done, timing={**p.timing, "total_s": time.time() - t_start})
+        raise
+    finally:
+        p.release()
+
+
+def _report(p: Prepared, mr: MethodRun, t_start: float) -> RunResult:
+    """The run's artifacts and its report.json/report.md (each written atomically)."""
+    r, spec = p.resolved, p.resolved.spec
     method = r.method
-    mr = run_method(p, method)
     out = p.out
     artifacts: dict = {}
     targets = spec.target_sets()
@@ -275,8 +438,7 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         "labeler": r.labeler.name,
         "method": method.name,
         "method_kind": method.kind,
-        "base": {"checkpoint": r.base_entry.ref if r.base_entry else str(r.base_path),
-                 "digest": r.base_entry.digest if r.base_entry else None},
+        "base": {"checkpoint": r.base_ref, "digest": r.base_digest},
         "editing_data": p.data.summary,
         "settings": {"edit": spec.edit.model_dump(), "classifier": spec.classifier.model_dump(),
                      "method": spec.method.model_dump()},
@@ -293,9 +455,12 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         "started": p.started,
         "loaded": loaded_checkpoints(r),
         "spec": p.spec_dict,
+        "failed": None,
     }
     jpath, mpath = out / "report.json", out / "report.md"
     artifacts.update(json=str(jpath), markdown=str(mpath))
-    jpath.write_text(json.dumps(report, indent=2, default=float))
-    write_markdown(report, mpath)
+    tmp_md = out / ".report.md.tmp"
+    write_markdown(report, tmp_md)
+    os.replace(tmp_md, mpath)
+    write_atomic(jpath, json.dumps(report, indent=2, default=float))
     return RunResult(report, jpath, mpath, out)

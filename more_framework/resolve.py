@@ -2,20 +2,42 @@
 
 Everything that can be checked without doing work is checked here, so a spec that cannot run fails before any
 demonstration is read or any model is trained: unknown plugin names (the error lists what is installed), a
-feature extractor that does not support the backbone, modes that are not the task's, a base checkpoint that is
-missing, corrupt, or of another backbone.
+feature extractor that does not support the backbone, modes that are not the task's, task options out of range, a
+base checkpoint that is missing, corrupt (any directory with a MANIFEST.json is verified against it; one without is
+loaded with a warning and fingerprinted), or of another backbone, and, when the spec publishes, every entry name
+it will publish (a name whose existing versions are of another kind would be shadowed) and a writable zoo.
+:func:`check_outputs` checks the output directory (placeholders, collisions with an earlier run, a concurrent
+run); the engine calls it when it claims the directory, ``more spec validate`` calls it too.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from .plugin_api.interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Policy, Task
 from .plugin_api.manager import PluginError, Registry, default_registry
+from .progress import console
 from .spec.loader import SpecError
-from .spec.schema import EditSpec
-from .zoo.store import ZooEntry, ZooError, ZooStore
+from .spec.schema import EditSpec, target_label
+from .zoo.store import (
+    MANIFEST,
+    ZooEntry,
+    ZooError,
+    ZooStore,
+    directory_digest,
+    parse_ref,
+    read_provenance,
+    verify_directory,
+)
+
+#: the files of a run in its output directory; one of them there means an earlier run used the directory
+RUN_FILES = ("report.json", "spec.resolved.json")
+#: the lock file a run holds (fcntl.flock) in its output directory for as long as it runs
+LOCK_FILE = ".more.lock"
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,9 +63,26 @@ class Resolved:
     zoo: ZooStore
     base_entry: ZooEntry | None
     base_path: Path
+    #: the base checkpoint's fingerprint: its manifest's sha256 (zoo entry, or a directory with a manifest), or
+    #: the digest computed over a directory's files when it has none (:func:`directory_digest`)
+    base_digest: str | None = None
+
+    @property
+    def base_ref(self) -> str:
+        """What provenance and reports name as the base: the zoo reference, or the directory's absolute path
+        (never mistaken for a zoo reference)."""
+        return self.base_entry.ref if self.base_entry else str(self.base_path.absolute())
 
     def load_base(self) -> Policy:
         return self.backbone.load(self.base_path)
+
+
+class Checkpoint(NamedTuple):
+    """A resolved checkpoint: the zoo entry (None for a directory), its directory and its digest."""
+
+    entry: ZooEntry | None
+    path: Path
+    digest: str
 
 
 def _plugin(registry: Registry, kind: str, name: str, options: dict, field: str, source: str):
@@ -53,22 +92,152 @@ def _plugin(registry: Registry, kind: str, name: str, options: dict, field: str,
         raise SpecError(source, [f"{field}: {e}"]) from None
 
 
-def resolve_checkpoint(zoo: ZooStore, ref: str, field: str, source: str) -> tuple[ZooEntry | None, Path]:
+def resolve_checkpoint(zoo: ZooStore, ref: str, field: str, source: str) -> Checkpoint:
+    """A zoo reference (verified) or a checkpoint directory (verified against its MANIFEST.json when it has one,
+    else loaded with a warning and fingerprinted); SpecError naming ``field`` when it is missing or corrupt."""
     if ref.startswith("zoo:"):
         try:
             entry = zoo.resolve(ref)
+            return Checkpoint(entry, entry.path, entry.digest)
         except ZooError as e:
             raise SpecError(source, [f"{field}: {e}"]) from None
-        return entry, entry.path
     path = find_path(ref)
     if not path.is_dir():
         raise SpecError(source, [f"{field}: {ref!r} is neither a zoo reference ('zoo:ns/name') nor a directory"])
-    return None, path
+    return Checkpoint(None, path, _directory_digest(path, field, source))
+
+
+def _directory_digest(path: Path, field: str, source: str) -> str:
+    """The digest of a checkpoint directory: verified against its manifest if it has one (a mismatch is a
+    SpecError), else computed over its files, with a warning that nothing vouches for them."""
+    if (path / MANIFEST).exists():
+        try:
+            return verify_directory(path, str(path))
+        except ZooError as e:
+            raise SpecError(source, [f"{field}: {e}"]) from None
+    digest = directory_digest(path)
+    console.print(f"[yellow]warning:[/yellow] {field}: {path} has no {MANIFEST}, so its files are loaded "
+                  f"unverified; their digest {digest[:16]}... is recorded as the base's", highlight=False)
+    return digest
+
+
+def _check_backbone_kind(ckpt: Checkpoint, backbone: Backbone, source: str) -> None:
+    """A verified checkpoint whose provenance names another backbone is refused."""
+    if ckpt.entry is None and not (ckpt.path / MANIFEST).exists():
+        return  # nothing verified to go by
+    try:
+        kind = read_provenance(ckpt.path).get("backbone")
+    except ZooError as e:
+        raise SpecError(source, [f"policy.checkpoint: {e}"]) from None
+    if kind and kind != backbone.name:
+        name = ckpt.entry.ref if ckpt.entry else str(ckpt.path)
+        raise SpecError(source, [f"policy.checkpoint: {name} is a {kind!r} checkpoint, but policy.backbone is "
+                                 f"{backbone.name!r}"])
+
+
+def _check_task_options(spec: EditSpec, task: Task, source: str) -> None:
+    """Task options the task's constructor accepted but no episode could run with (``max_episode_steps``)."""
+    raw = spec.task.options.get("max_episode_steps", 1)
+    steps = getattr(task, "max_episode_steps", 1)
+    for value in (raw, steps):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SpecError(source, [f"task.options.max_episode_steps: must be an integer >= 1 (got {value!r})"])
+
+
+def publish_zoo(spec: EditSpec, zoo: ZooStore) -> ZooStore:
+    """The store a run publishes to: ``publish.zoo``, else the spec's zoo."""
+    return zoo if spec.publish.zoo is None else type(zoo)(find_path(spec.publish.zoo))
+
+
+def publish_name(spec: EditSpec, task: Task, backbone: Backbone, method: EditMethod, target: tuple[str, ...]) -> str:
+    """The zoo entry name ``publish.name`` gives the policy of ``target``."""
+    return spec.publish.name.format(task=task.name, backbone=backbone.name, target=target_label(target),
+                                    name=spec.name, method=method.name)
+
+
+def check_publishing(spec: EditSpec, task: Task, backbone: Backbone, method: EditMethod, zoo: ZooStore,
+                     source: str) -> None:
+    """If the run will publish: the zoo can be written and every name it will publish is an entry name whose
+    existing versions (if any) are of the kind it publishes (no shadowing)."""
+    if not spec.publish.enabled or method.kind != "edited":
+        return
+    store = publish_zoo(spec, zoo)
+    problems = []
+    try:
+        store.check_writable()
+    except ZooError as e:
+        problems.append(f"{'publish.zoo' if spec.publish.zoo is not None else 'zoo'}: {e}")
+    kind = getattr(method, "publish_kind", "edited")
+    for target in spec.target_sets():
+        name = publish_name(spec, task, backbone, method, target)
+        try:
+            parse_ref(name)
+            store.check_kind(name, kind)
+        except ZooError as e:
+            problems.append(f"publish.name: {e}")
+    if problems:
+        raise SpecError(source, list(dict.fromkeys(problems)))
+
+
+def output_path(spec: EditSpec) -> Path:
+    """The run's output directory: ``output_dir`` with ``{name}`` filled in, from the working directory."""
+    return find_path(".") / spec.output_dir.format(name=spec.name)
+
+
+def check_outputs(spec: EditSpec, source: str = "<spec>", check_lock: bool = True) -> Path:
+    """The output directory can take this run: it is (or can be made) a writable directory, no other run holds
+    its lock (unless ``check_lock`` is false: the caller holds it), and it holds no earlier run's report or spec
+    unless ``overwrite`` is set. Returns its path."""
+    out = output_path(spec)
+    problem = (_output_dir_problem(out) or (_lock_problem(out) if check_lock else None)
+               or _collision_problem(out, spec.overwrite))
+    if problem:
+        raise SpecError(source, [f"output_dir: {problem}"])
+    return out
+
+
+def _output_dir_problem(out: Path) -> str | None:
+    p = out
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        return f"{out} cannot be a directory: {p} is not a directory"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"{out} cannot be written ({p} does not allow writing)"
+    return None
+
+
+def _lock_problem(out: Path) -> str | None:
+    lock = out / LOCK_FILE
+    if not lock.is_file():
+        return None
+    with open(lock, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return in_use_message(out)
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None
+
+
+def in_use_message(out: Path) -> str:
+    return (f"{out} is in use by another run (it holds {out / LOCK_FILE}); wait for it to finish or choose another "
+            "output_dir=...")
+
+
+def _collision_problem(out: Path, overwrite: bool) -> str | None:
+    found = [f for f in RUN_FILES if (out / f).exists()]
+    if not found or overwrite:
+        return None
+    return (f"{out} already holds {' and '.join(found)} of an earlier run; choose another output_dir=..., or pass "
+            "--overwrite (spec field overwrite=true) to run there anyway (the earlier run's report and spec are "
+            "moved to superseded/ in it, nothing is deleted)")
 
 
 def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str = "<spec>") -> Resolved:
     registry = registry or default_registry()
     task = _plugin(registry, "task", spec.task.name, spec.task.options, "task.name", source)
+    _check_task_options(spec, task, source)
     backbone = _plugin(registry, "backbone", spec.policy.backbone, spec.policy.options, "policy.backbone", source)
     extractor = _plugin(registry, "feature_extractor", spec.features.name, spec.features.options,
                         "features.name", source)
@@ -85,16 +254,13 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
     zoo = ZooStore(find_path(spec.zoo))
-    entry, path = resolve_checkpoint(zoo, spec.policy.checkpoint, "policy.checkpoint", source)
-    if entry is not None:
-        kind = entry.provenance.get("backbone")
-        if kind and kind != backbone.name:
-            raise SpecError(source, [f"policy.checkpoint: {entry.ref} is a {kind!r} checkpoint, but "
-                                     f"policy.backbone is {backbone.name!r}"])
+    ckpt = resolve_checkpoint(zoo, spec.policy.checkpoint, "policy.checkpoint", source)
+    _check_backbone_kind(ckpt, backbone, source)
+    check_publishing(spec, task, backbone, method, zoo, source)
     if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir() and spec.data.generate is None:
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "
                                  f"`more demos {task.name} --out {spec.data.dataset}`"])
-    return Resolved(spec, task, backbone, extractor, labeler, method, zoo, entry, path)
+    return Resolved(spec, task, backbone, extractor, labeler, method, zoo, ckpt.entry, ckpt.path, ckpt.digest)
 
 
 def create_method(registry: Registry, backbone: str, name: str, options: dict, source: str = "<spec>",

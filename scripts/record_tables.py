@@ -91,13 +91,26 @@ def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
         return ""
     code = rep.get("code") or {}
     commit = (code.get("git_commit") or "unknown")[:7]
-    cell = commit + (" (dirty tree)" if code.get("git_dirty") else "")
+    cell = commit + (" (dirty tree)" if dirty_code_files(code) else "")
     changed = changed_files(rep)
     if changed:
         cell += " †"
         shown = ", ".join(changed[:6]) + (f" and {len(changed) - 6} more" if len(changed) > 6 else "")
         notes.append(f"† {label}: ran on {commit}; its code has changed since in {shown}.")
     return cell
+
+
+def dirty_code_files(code: dict) -> list[str]:
+    """The changed tracked files of a record's checkout that are code. Records made before the fingerprint left
+    outputs out (``OUTPUT_PATHS``) list result files too, and cut the first character of the first path: a path
+    that lies under an output folder, so cut or not, is not code."""
+    if not code.get("git_dirty"):
+        return []
+    files = code.get("git_dirty_files")
+    if files is None:
+        return ["(not listed)"]
+    outputs = ("results/", "docs/", "README.md", "/evaluations/")
+    return [f for f in files if not any(o in f for o in outputs)]
 
 
 def rate(k: int, n: int) -> str:

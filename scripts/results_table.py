@@ -315,11 +315,14 @@ def _commands(rows) -> list[str]:
 
 
 def _record_arg(row: Row) -> str:
+    """The record name(s) of a row as the shell writes them: ``prefix_{a,b}`` for the per-target records."""
     if isinstance(row.src, str):
         return row.src
-    first = row.src[0]
-    return first[: first.rindex("_") + 1] + "{" + ",".join(x[first.rindex("_") + 1:] for x in row.src) + "}" \
-        if all(x.startswith(first[: first.rindex("_") + 1]) for x in row.src) else " / ".join(row.src)
+    import os
+
+    prefix = os.path.commonprefix(list(row.src))
+    prefix = prefix[: prefix.rindex("_") + 1] if "_" in prefix else ""
+    return prefix + "{" + ",".join(x[len(prefix):] for x in row.src) + "}"
 
 
 def blocks() -> list:
@@ -425,6 +428,36 @@ def zoo_block() -> str:
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
 
 
+FAULT_SUITES = ("tests/test_reliability_outputs.py", "tests/test_reliability_checks.py")
+
+
+def fault_tables() -> str:
+    """The fault-injection figures, from the ``FAULTS`` tables of the fault suites (each key must be a test of
+    its module, so a renamed or deleted test cannot keep its count)."""
+    import ast
+
+    per_category: dict[str, list] = {}
+    rows = []
+    for rel in FAULT_SUITES:
+        tree = ast.parse((ROOT / rel).read_text())
+        tests = {n.name for n in tree.body if isinstance(n, ast.FunctionDef) and n.name.startswith("test_")}
+        faults = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+                      and any(getattr(t, "id", None) == "FAULTS" for t in n.targets))
+        for test, cats in faults.items():
+            if test not in tests:
+                raise SystemExit(f"{rel}: FAULTS names {test}, which is not a test of that module")
+            for cat, n in cats.items():
+                per_category.setdefault(cat, [0, 0])
+                per_category[cat][0] += n
+                per_category[cat][1] += 1
+            rows.append(f"| `{rel}::{test}` | " + ", ".join(f"{c}: {n}" for c, n in cats.items()) + " |")
+    total = sum(v[0] for v in per_category.values())
+    head = ["| fault | injected | tests |", "|---|---|---|"]
+    head += [f"| {c} | {v[0]} | {v[1]} |" for c, v in sorted(per_category.items())]
+    head += [f"| **all** | **{total}** | **{len(rows)}** |", ""]
+    return "\n".join(head + ["| test | faults |", "|---|---|"] + rows)
+
+
 def documents() -> dict[Path, list[tuple[str, str, str]]]:
     """Every generated block: document -> [(marker, heading written before a new block, content)]."""
     results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
@@ -432,7 +465,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
     results.append(("labeler", "## Learned labeler: agreement with the geometry rule\n\n", labeler_block()))
     return {ROOT / "docs" / "results.md": results,
             ROOT / "README.md": [("readme", "", readme_block())],
-            ROOT / "docs" / "zoo.md": [("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())]}
+            ROOT / "docs" / "zoo.md": [("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
+            ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())]}
 
 
 def rendered() -> dict[Path, str]:

@@ -10,7 +10,7 @@ task:
   name: knife_handover
 policy:
   backbone: pi05
-  checkpoint: zoo:knife_handover/pi05-base
+  checkpoint: zoo:knife_handover/pi05-base@1
   # With the real π0.5 weights, point the backbone at a local checkpoint directory (LeRobot's pi05 layout, or
   # openpi's PyTorch export) and give it the PaliGemma tokenizer and your cameras' observation keys:
   #   checkpoint: /data/checkpoints/pi05_knife_finetuned        # config.json + model.safetensors

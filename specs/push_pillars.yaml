@@ -11,7 +11,7 @@ task:
   name: push_pillars
 policy:
   backbone: diffusion_policy
-  checkpoint: zoo:push_pillars/dp-base
+  checkpoint: zoo:push_pillars/dp-base@1
 features:
   name: dp_action_reconstruction
 labeler:

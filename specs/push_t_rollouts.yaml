@@ -9,7 +9,7 @@ task:
   name: push_t
 policy:
   backbone: diffusion_policy
-  checkpoint: zoo:push_t/dp-base
+  checkpoint: zoo:push_t/dp-base@1
 features:
   name: dp_action_reconstruction
 labeler:

@@ -8,7 +8,7 @@ task:
   name: push_wall
 policy:
   backbone: diffusion_policy
-  checkpoint: zoo:push_wall/dp-base
+  checkpoint: zoo:push_wall/dp-base@1
 features:
   name: dp_action_reconstruction
 labeler:

@@ -158,3 +158,11 @@ def test_readme_block_is_conditional_on_the_architecture_comparison(monkeypatch)
     assert "differs from the base" in text and "same FLOPs" not in text
     rep["latency"]["architecture"]["same_network"] = True
     assert "the same FLOPs per action chunk" in results_table.readme_block()
+
+
+def test_only_changed_code_makes_a_record_dirty():
+    code = {"git_dirty": True, "git_dirty_files": ["enchmarks/results/knife_handover.json", "docs/results.md"]}
+    assert record_tables.dirty_code_files(code) == []
+    code["git_dirty_files"].append("more_framework/engine.py")
+    assert record_tables.dirty_code_files(code) == ["more_framework/engine.py"]
+    assert record_tables.dirty_code_files({"git_dirty": False}) == []

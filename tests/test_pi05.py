@@ -27,7 +27,7 @@ from more_plugins.pi05.tokenizer import ByteTokenizer, discretize_state, pi05_pr
 TINY_ARCH = {k: v for k, v in Pi05Config.tiny().to_dict().items()
              if k.startswith(("vision_", "expert_")) or k in {
                  "patch_size", "image_size", "vocab_size", "width", "depth", "mlp_dim", "num_heads", "num_kv_heads",
-                 "head_dim", "max_action_dim", "tokenizer_max_length"}}
+                 "head_dim", "max_action_dim", "tokenizer_max_length", "tokenizer_path"}}
 
 
 def randomize(policy: Pi05Policy, seed: int = 0) -> Pi05Policy:
@@ -520,7 +520,8 @@ def test_lerobot_config_maps_to_the_real_architecture():
 
 
 def test_real_pi05_parameter_count_on_meta_device():
-    cfg = Pi05Config(action_dim=32, state_dim=32, chunk_size=50, n_action_steps=50)
+    # a 257k vocabulary needs a tokenizer file; the byte tokenizer is asked for by name (shapes only here)
+    cfg = Pi05Config(action_dim=32, state_dim=32, chunk_size=50, n_action_steps=50, tokenizer_path="byte")
     with torch.device("meta"):
         policy = Pi05Policy(cfg)
     m = policy.model

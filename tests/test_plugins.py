@@ -100,3 +100,62 @@ def test_code_fingerprint_names_third_party_plugin_packages(example_site, monkey
             h.update(str(f.relative_to(pkg)).encode())
             h.update(f.read_bytes())
     assert fp["sha256"] == h.hexdigest()
+
+
+BROKEN_PACKAGES = {
+    # a hook with a wrong signature (pluggy refuses to register it)
+    "bad_signature": "import more_framework\n\n@more_framework.hookimpl\ndef more_register_backbones(wrong_arg):\n"
+                     "    return []\n",
+    # a module that does not import
+    "bad_import": "raise ImportError('needs a library that is not installed')\n",
+    # a hook that returns something that is not a plugin class
+    "bad_class": "import more_framework\n\n@more_framework.hookimpl\ndef more_register_tasks():\n"
+                 "    return [object]\n",
+}
+
+
+@pytest.fixture(scope="module")
+def broken_site(tmp_path_factory):
+    """Three installed third-party packages, each broken in its own way."""
+    target = tmp_path_factory.mktemp("broken_site")
+    for name, code in BROKEN_PACKAGES.items():
+        src = tmp_path_factory.mktemp(name)
+        (src / name).mkdir()
+        (src / name / "__init__.py").write_text(code)
+        (src / "pyproject.toml").write_text(
+            '[build-system]\nrequires = ["setuptools>=68"]\nbuild-backend = "setuptools.build_meta"\n'
+            f'[project]\nname = "{name.replace("_", "-")}"\nversion = "0.0.1"\n'
+            f'[project.entry-points.more_framework]\n{name} = "{name}"\n'
+            f'[tool.setuptools]\npackages = ["{name}"]\n')
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                        "--no-index", "--target", str(target), str(src)], check=True)
+    return target
+
+
+def test_broken_plugins_are_contained(broken_site, monkeypatch):
+    monkeypatch.syspath_prepend(str(broken_site))
+    reg = Registry()
+    reasons = {b.provider: b.reason for b in reg.broken}
+    assert set(reasons) == {"bad-signature", "bad-import", "bad-class"}
+    assert "wrong_arg" in reasons["bad-signature"]
+    assert "needs a library that is not installed" in reasons["bad-import"]
+    assert "not a subclass" in reasons["bad-class"]
+    assert all("\n" not in r for r in reasons.values())
+    # every built-in still works
+    assert "diffusion_policy" in reg.names("backbone") and "push_t" in reg.names("task")
+    # asking for a plugin that is not there names the broken packages and why
+    with pytest.raises(PluginError, match="broken plugins .*bad-import"):
+        reg.get("backbone", "their_backbone")
+
+
+def test_cli_works_beside_broken_plugins(broken_site):
+    env = dict(os.environ, PYTHONPATH=str(broken_site), COLUMNS="250", MORE_PROGRESS="0")
+    r = subprocess.run([sys.executable, "-m", "more_framework.cli", "plugins"], capture_output=True, text=True,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout + r.stderr
+    assert "broken" in out and "bad-signature" in out and "diffusion_policy" in out
+    assert "Traceback" not in out
+    r = subprocess.run([sys.executable, "-m", "more_framework.cli", "spec", "validate", "specs/push_t.yaml"],
+                       capture_output=True, text=True, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr

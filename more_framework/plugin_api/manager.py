@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -37,23 +38,68 @@ class PluginInfo:
         return (self.cls.__doc__ or "").strip().splitlines()[0] if self.cls.__doc__ else ""
 
 
+@dataclass(frozen=True)
+class BrokenPlugin:
+    """An installed plugin that could not be loaded or registered: the rest of the registry works without it."""
+
+    source: str  # the entry point (``name = module``) or the plugin object
+    provider: str
+    version: str
+    reason: str  # one line
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    text = text if len(text) <= 240 else text[:237] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
 class Registry:
-    """All plugins of all kinds, from every installed entry point (and any plugin object added by hand)."""
+    """All plugins of all kinds, from every installed entry point (and any plugin object added by hand).
+
+    A plugin that fails to import, has a hook with a wrong signature, or returns something that is not a plugin
+    class is *contained*: it is listed in :attr:`broken` with a one-line reason, and every other plugin works. A
+    spec that names a plugin which is not available is told which packages are broken, and why."""
 
     def __init__(self, load_entry_points: bool = True, extra_plugins: list | None = None):
         self.pm = pluggy.PluginManager(hookspecs.PROJECT)
         self.pm.add_hookspecs(hookspecs)
+        self.broken: list[BrokenPlugin] = []
+        self._dists: dict[int, tuple[str, str]] = {}
         if load_entry_points:
-            self.pm.load_setuptools_entrypoints(hookspecs.PROJECT)
+            self._load_entry_points()
         for p in extra_plugins or []:
-            self.pm.register(p)
+            self._register(p, None, getattr(p, "__name__", type(p).__name__), ("", ""))
         self._by_kind: dict[str, dict[str, PluginInfo]] = {}
         self._collect()
 
+    def _load_entry_points(self) -> None:
+        seen = set()
+        for dist in importlib.metadata.distributions():
+            for ep in dist.entry_points:
+                if ep.group != hookspecs.PROJECT or ep.name in seen:
+                    continue
+                seen.add(ep.name)  # the same package on sys.path twice registers once
+                meta = (dist.metadata["name"] or "?", dist.version or "")
+                try:
+                    plugin = ep.load()
+                except Exception as e:  # an entry point that does not import is one broken plugin, not a crash
+                    self.broken.append(BrokenPlugin(f"{ep.name} = {ep.value}", *meta, _one_line(e)))
+                    continue
+                self._register(plugin, ep.name, f"{ep.name} = {ep.value}", meta)
+
+    def _register(self, plugin, name: str | None, source: str, meta: tuple[str, str]) -> None:
+        try:
+            self.pm.register(plugin, name=name)
+        except Exception as e:  # pluggy's validation of hook names and signatures
+            self.broken.append(BrokenPlugin(source, *meta, _one_line(e)))
+            return
+        self._dists[id(plugin)] = meta
+
     def _provider(self, plugin) -> tuple[str, str]:
-        for plug, dist in self.pm.list_plugin_distinfo():
-            if plug is plugin:
-                return dist.project_name, dist.version
+        meta = self._dists.get(id(plugin))
+        if meta and meta[0]:
+            return meta
         return getattr(plugin, "__name__", type(plugin).__name__), ""
 
     def _collect(self) -> None:
@@ -62,18 +108,30 @@ class Registry:
             hook = getattr(self.pm.hook, hook_name)
             for impl in hook.get_hookimpls():
                 provider, version = self._provider(impl.plugin)
-                for cls in impl.function() or []:
-                    if not (isinstance(cls, type) and issubclass(cls, iface)):
-                        raise PluginError(f"{provider}: {hook_name} returned {cls!r}, which is not a subclass "
-                                          f"of {iface.__module__}.{iface.__name__}")
-                    name = getattr(cls, "name", None)
-                    if not name:
-                        raise PluginError(f"{provider}: {cls.__name__} has no 'name'")
-                    if name in found and found[name].cls is not cls:
-                        raise PluginError(f"two {kind} plugins are called {name!r}: {found[name].provider} "
-                                          f"and {provider}")
-                    found[name] = PluginInfo(kind, name, cls, provider, version)
+                try:
+                    classes = list(impl.function() or [])
+                except Exception as e:
+                    self.broken.append(BrokenPlugin(f"{provider}: {hook_name}()", provider, version, _one_line(e)))
+                    continue
+                for cls in classes:
+                    problem = self._check_class(cls, iface, hook_name, kind, found, provider)
+                    if problem:
+                        self.broken.append(BrokenPlugin(f"{provider}: {hook_name}()", provider, version, problem))
+                        continue
+                    found[cls.name] = PluginInfo(kind, cls.name, cls, provider, version)
             self._by_kind[kind] = found
+
+    @staticmethod
+    def _check_class(cls, iface: type, hook_name: str, kind: str, found: dict, provider: str) -> str | None:
+        """Why ``cls`` cannot be registered (None if it can)."""
+        if not (isinstance(cls, type) and issubclass(cls, iface)):
+            return f"{hook_name} returned {cls!r}, which is not a subclass of {iface.__module__}.{iface.__name__}"
+        name = getattr(cls, "name", None)
+        if not name:
+            return f"{cls.__name__} has no 'name'"
+        if name in found and found[name].cls is not cls:
+            return f"two {kind} plugins are called {name!r}: {found[name].provider} and {provider}"
+        return None
 
     def names(self, kind: str) -> list[str]:
         return sorted(self._by_kind[kind])
@@ -88,7 +146,11 @@ class Registry:
             return self._by_kind[kind][name]
         except KeyError:
             installed = ", ".join(self.names(kind)) or "none"
-            raise PluginError(f"no {kind} plugin named {name!r}; installed {kind} plugins: {installed}") from None
+            msg = f"no {kind} plugin named {name!r}; installed {kind} plugins: {installed}"
+            if self.broken:
+                msg += "; broken plugins (not loaded): " + "; ".join(
+                    f"{b.provider} ({b.source}): {b.reason}" for b in self.broken)
+            raise PluginError(msg) from None
 
     def create(self, kind: str, name: str, options: dict | None = None):
         info = self.get(kind, name)

@@ -150,6 +150,28 @@ def check_entry_name(template: str, keys: tuple[str, ...]) -> str:
     return template
 
 
+#: the placeholders ``output_dir`` may use
+OUTPUT_KEYS = ("name",)
+
+
+def check_output_template(template: str) -> str:
+    """``output_dir`` may use only ``{name}`` (what the engine fills in); raise ValueError naming the unknown
+    placeholder, so the spec fails at validation, not after the edit."""
+    import string
+
+    try:
+        fields = [(f, spec, conv) for _, f, spec, conv in string.Formatter().parse(template) if f is not None]
+    except ValueError as e:
+        raise ValueError(f"{template!r} is not a valid template ({e}); only {{name}} is filled in, write '{{{{' "
+                         "and '}}' for literal braces") from None
+    for f, spec, conv in fields:
+        if f not in OUTPUT_KEYS:
+            raise ValueError(f"unknown placeholder {{{f}}} in {template!r}; only {{name}} is filled in")
+        if spec or conv:
+            raise ValueError(f"{template!r} formats {{{f}}}; write it plain, as {{{f}}}")
+    return template
+
+
 class TargetCombos(_Strict):
     """Every subset of the modes with ``size`` elements (e.g. all 6 pairs of 4 modes)."""
 
@@ -174,7 +196,9 @@ class EditSpec(_Strict):
     edit: EditSection = Field(default_factory=EditSection)
     eval: EvalSection = Field(default_factory=EvalSection)
     publish: PublishSection = Field(default_factory=PublishSection)
-    output_dir: str = "runs/{name}"
+    output_dir: str = Field(default="runs/{name}", description="report, plot, recording; {name} is filled in")
+    overwrite: bool = Field(default=False, description="run even if output_dir holds an earlier run's report or "
+                            "spec (they are moved to output_dir/superseded/, nothing is deleted)")
     seed: int = 0
 
     @field_validator("modes")
@@ -183,6 +207,11 @@ class EditSpec(_Strict):
         if len(set(v)) != len(v):
             raise ValueError(f"modes must be distinct, got {v}")
         return v
+
+    @field_validator("output_dir")
+    @classmethod
+    def _output_dir_fills(cls, v):
+        return check_output_template(v)
 
     @field_validator("data")
     @classmethod
@@ -200,6 +229,10 @@ class EditSpec(_Strict):
         if "modes" not in info.data:  # modes itself is invalid; that error is reported
             return v
         modes = info.data["modes"]
+        if not isinstance(v, TargetCombos):
+            empty = [i + 1 for i, t in enumerate(v) if not t]
+            if empty:
+                raise ValueError(f"desired set #{empty[0]} is empty; each S names at least one of the modes {modes}")
         sets = _expand_targets(v, modes)
         if not sets:
             raise ValueError("at least one desired set S is needed")

@@ -21,7 +21,7 @@ from ..spec.loader import SpecError
 from ..spec.train_schema import TrainSpec
 from ..zoo.provenance import code_fingerprint, dataset_fingerprint, environment_info
 from ..zoo.store import ZooStore
-from .trainer import TrainRecipe, train_policy
+from .trainer import TrainRecipe, check_state_dir, train_policy
 
 
 def _state_key(spec: TrainSpec, recipe: TrainRecipe, data_fp: str, kept: list[int]) -> str:
@@ -53,6 +53,8 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
         bad = [m for m in spec.keep_modes if m not in task.modes]
         if bad:
             raise SpecError(source, [f"keep_modes: {bad} are not modes of {task.name!r} ({list(task.modes)})"])
+    # before any work: a state_dir that is not a training state, or that another training holds, is refused
+    state_dir = check_state_dir(find_path(".") / spec.state_dir.format(name=spec.name))
     dataset = find_path(spec.dataset)
     if not dataset.is_dir():
         raise SpecError(source, [f"dataset: {spec.dataset!r} does not exist; make it with `more demos {task.name}`"])
@@ -74,7 +76,6 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     policy = backbone.build(spec.backbone.config, obs_shapes=obs_shapes, action_dim=episodes[0].actions.shape[1])
     windows = make_windows(episodes, policy.n_obs_steps, policy.horizon)
     recipe = TrainRecipe.from_dict({**backbone.default_training(), **spec.training})
-    state_dir = find_path(".") / spec.state_dir.format(name=spec.name)
     if not (state_dir / "state.json").exists():
         policy.fit_normalizers(windows.obs, windows.action)
     out = find_path(".") / spec.output_dir.format(name=spec.name)

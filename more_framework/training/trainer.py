@@ -7,8 +7,11 @@ loss (``policy.bc_loss``) and the default hyper-parameters (``Backbone.default_t
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +20,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 from safetensors.torch import load_file, save_file
 
-from ..atomic import atomic_directory
+from ..atomic import atomic_directory, protected_reason
 from ..data.windows import Windows
 from ..plugin_api.interfaces import Policy
 from ..progress import console, progress_bar
@@ -63,7 +66,8 @@ def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_st
         "log": log,
         **(extra or {}),
     }
-    with atomic_directory(path) as tmp:
+    # only a training state (this run's: it holds the lock and checked the key) is ever replaced
+    with atomic_directory(path, replace=(path / "state.json").exists()) as tmp:
         save_file(tensors, str(tmp / "state.safetensors"))
         (tmp / "state.json").write_text(json.dumps(meta))
 
@@ -81,6 +85,76 @@ def _load_state(path: Path, policy, ema: EMAModel, opt, sched):
     return meta["step"], tensors["rng"], meta["log"]
 
 
+class StateDirError(ValueError):
+    """A training state directory that cannot be used: not a training state, or in use by another training."""
+
+
+def check_state_dir(state_dir: str | Path) -> Path:
+    """Refuse, before any work, a ``state_dir`` that training would write over although it is not a training
+    state (it exists, is not empty and has no ``state.json``), is a protected directory (the working directory,
+    home, ...), or is locked by another training in progress (:class:`StateDirError`)."""
+    state_dir = Path(state_dir)
+    reason = protected_reason(state_dir)
+    if reason:
+        raise StateDirError(f"state_dir {state_dir} is {reason}; give training its own state_dir")
+    if os.path.lexists(state_dir):
+        if not state_dir.is_dir():
+            raise StateDirError(f"state_dir {state_dir} exists and is not a directory; give another state_dir")
+        if any(state_dir.iterdir()) and not (state_dir / "state.json").exists():
+            raise StateDirError(f"state_dir {state_dir} exists, is not empty and is not a training state (no "
+                                "state.json): training would replace it; give another state_dir")
+    if _lock_path(state_dir).exists() and _lock_path(state_dir).resolve() not in _HELD:
+        with lock_state_dir(state_dir):  # fails at once if another training holds it
+            pass
+    return state_dir
+
+
+#: locks this process holds: lock file -> [fd, depth] (a flock is per open file, so re-entry reuses the fd)
+_HELD: dict[Path, list] = {}
+
+
+def _lock_path(state_dir: Path) -> Path:
+    """The lock file of a state directory: beside it, since the directory itself is replaced at each snapshot."""
+    state_dir = Path(os.path.abspath(state_dir))
+    return state_dir.parent / f".{state_dir.name}.lock"
+
+
+@contextmanager
+def lock_state_dir(state_dir: str | Path):
+    """Hold an exclusive lock on ``state_dir`` (a ``flock`` of the hidden file ``.NAME.lock`` beside it, released
+    when the process ends however it ends). A second training of the same state directory fails at once with a
+    :class:`StateDirError` instead of taking the other's snapshots. Re-entrant within a process. The lock file
+    is left in place (removing it would race with another process locking it)."""
+    lock = _lock_path(Path(state_dir))
+    key = lock.resolve() if lock.exists() else lock
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise StateDirError(f"state_dir {state_dir} is in use by another training (process {holder}); wait "
+                                "for it to finish or give this run another state_dir") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        key = lock.resolve()
+        _HELD[key] = [fd, 1]
+        try:
+            yield
+        finally:
+            del _HELD[key]
+    finally:
+        os.close(fd)  # releases the flock
+
+
 def read_state_meta(state_dir: Path) -> dict | None:
     """The metadata of the training snapshot in ``state_dir`` (None if there is none)."""
     p = Path(state_dir) / "state.json"
@@ -94,7 +168,9 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
 
     With ``state_dir`` a snapshot is written every ``checkpoint_every`` steps and a later call with the same
     ``state_dir`` resumes from it; ``state_key`` (a fingerprint of the spec, data and recipe) is stored with the
-    snapshot, and a snapshot with another key is refused rather than resumed. Returns a summary with the loss
+    snapshot, and a snapshot with another key is refused rather than resumed. The state directory is locked
+    for the whole training (:func:`lock_state_dir`), and one that is not a training state is refused
+    (:func:`check_state_dir`). Returns a summary with the loss
     curve, the total wall time over every segment of an interrupted-and-resumed training, and the segments
     (each with the commit of the code it ran on, from ``code``)."""
     torch.manual_seed(seed)
@@ -109,8 +185,20 @@ def train_policy(policy: Policy, windows: Windows, recipe: TrainRecipe, *, seed:
     sched = get_cosine_schedule_with_warmup(opt, recipe.warmup_steps, recipe.steps)
     ema = EMAModel(params, decay=recipe.ema_max_decay, use_ema_warmup=True, power=recipe.ema_power)
     gen = torch.Generator().manual_seed(seed)
+    if not state_dir:
+        return _train_loop(policy, windows, recipe, params, opt, sched, ema, gen, None, description, state_key,
+                           code)
+    state_dir = check_state_dir(state_dir)
+    with lock_state_dir(state_dir):  # held until the last snapshot is written
+        check_state_dir(state_dir)  # again, now that no other training can change it
+        return _train_loop(policy, windows, recipe, params, opt, sched, ema, gen, state_dir, description,
+                           state_key, code)
+
+
+def _train_loop(policy, windows, recipe: TrainRecipe, params, opt, sched, ema, gen, state_dir: Path | None,
+                description: str, state_key: str | None, code: dict | None) -> dict:
+    """The training loop of :func:`train_policy`: resume from ``state_dir``'s snapshot, train, snapshot."""
     step, log, segments = 0, [], []
-    state_dir = Path(state_dir) if state_dir else None
     meta = read_state_meta(state_dir) if state_dir else None
     if meta is not None:
         if state_key is not None and meta.get("key") != state_key:

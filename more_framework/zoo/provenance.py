@@ -55,12 +55,18 @@ def source_files() -> dict[str, str]:
     return out
 
 
-def _git(*args: str) -> str | None:
+#: tracked paths that hold results, not code: changes there do not make a run's code "dirty"
+OUTPUT_PATHS = ("docs", "README.md", "results", "benchmarks/results", "zoo")
+
+
+def _git(*args: str, strip: bool = True) -> str | None:
     try:
         r = subprocess.run(["git", "-C", str(repo_root()), *args], capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
-    return r.stdout.strip() if r.returncode == 0 else None
+    if r.returncode != 0:
+        return None
+    return r.stdout.strip() if strip else r.stdout
 
 
 def code_fingerprint(plugins: list | None = None) -> dict:
@@ -75,10 +81,13 @@ def code_fingerprint(plugins: list | None = None) -> dict:
     commit = _git("rev-parse", "HEAD")
     if commit:
         out["git_commit"] = commit
-        status = _git("status", "--porcelain", "--untracked-files=no")
-        out["git_dirty"] = bool(status)
-        if status:
-            out["git_dirty_files"] = sorted(line[3:] for line in status.splitlines())[:50]
+        # changed tracked files, less the outputs that runs and the tables write (they are not code)
+        status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", *(f":!{p}" for p in OUTPUT_PATHS),
+                      strip=False)
+        changed = sorted(line[3:] for line in (status or "").splitlines() if line.strip())
+        out["git_dirty"] = bool(changed)
+        if changed:
+            out["git_dirty_files"] = changed[:50]
     out["files"] = files
     if plugins:
         out["plugins"] = plugin_fingerprints(plugins)

@@ -3,33 +3,35 @@
 from __future__ import annotations
 
 import json
-import logging
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
 
+from more_framework.inspect import InspectError, read_weights_header
 from more_framework.plugin_api.interfaces import Backbone
 
 from . import checkpoint_io as io
 from .config import Pi05Config
-from .normalizer import AffineNormalizer
+from .loading import plan_load, require_tokenizer, resolve_tokenizer, show_notices
 from .policy import Pi05Policy
-
-log = logging.getLogger(__name__)
 
 
 class Pi05Backbone(Backbone):
     """π0.5 (Physical Intelligence): PaliGemma + flow-matching Gemma action expert with adaRMS time conditioning.
 
-    Options: ``tokenizer_path`` (a SentencePiece model; needed for real checkpoints) and ``overrides`` (π0.5
-    config fields applied on top of what a loaded checkpoint's config says, e.g. ``image_keys`` to map a
-    LeRobot checkpoint's camera names to a task's observation keys)."""
+    Options: ``tokenizer_path`` (a SentencePiece model; needed for real checkpoints, whose 257k vocabulary the
+    byte tokenizer cannot index), ``overrides`` (π0.5 config fields applied on top of what a loaded checkpoint's
+    config says, e.g. ``image_keys`` to map a LeRobot checkpoint's camera names to a task's observation keys) and
+    ``norm_stats`` (which statistics file of a foreign checkpoint to use when it holds several: a path, relative
+    to the checkpoint or its ``assets/``, or an openpi asset id such as ``physical-intelligence/libero``)."""
 
     name = "pi05"
 
-    def __init__(self, tokenizer_path: str | None = None, overrides: dict | None = None):
+    def __init__(self, tokenizer_path: str | None = None, overrides: dict | None = None,
+                 norm_stats: str | None = None):
         self.tokenizer_path = tokenizer_path
+        self.norm_stats = norm_stats
         self.overrides = dict(overrides or {})
         if tokenizer_path is not None:
             self.overrides["tokenizer_path"] = str(tokenizer_path)
@@ -65,32 +67,35 @@ class Pi05Backbone(Backbone):
     # ------------------------------------------------------------------------------------------------- load
     def load(self, directory: Path) -> Pi05Policy:
         """Load our own layout, a LeRobot ``pi05`` directory or an openpi PyTorch export (see
-        :mod:`.checkpoint_io`); tensors are checked by name and shape before anything is assigned."""
+        :mod:`.checkpoint_io`); tensors are checked by name and shape before anything is assigned.
+
+        Foreign layouts are planned first (:func:`.loading.plan_load`: config, statistics, tokenizer, from the
+        small files only), so a checkpoint that cannot be used as it was trained is refused before its weights
+        are read; what had to be assumed is printed as notices."""
         directory = Path(directory)
         weights = directory / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{directory} has no model.safetensors")
         layout = io.detect_layout(io.read_keys(weights))
-        raw_cfg = io.read_config(directory)
-        stats = None
         if layout == io.OURS:
+            raw_cfg = io.read_config(directory)
             if raw_cfg.get("type", self.name) != self.name:
                 raise ValueError(f"{directory} holds a {raw_cfg.get('type')!r} checkpoint, not {self.name!r}")
-            cfg = Pi05Config.from_dict({**raw_cfg, **self.overrides})
-        elif layout == io.LEROBOT:
-            cfg = io.config_from_lerobot(raw_cfg, self.overrides)
-            lr = io.lerobot_stats(directory)
-            if lr is not None:
-                stats = (lr.get(io.LEROBOT_STATE_KEY), lr.get("action"))
-        else:
-            op = io.openpi_stats(directory)
-            state_dim = None
-            if op is not None and "state" in op:
-                state_dim = int(next(iter(op["state"].values())).numel())
-            cfg = io.config_from_openpi(raw_cfg, self.overrides, state_dim=state_dim)
-            if op is not None:
-                stats = (op.get("state"), op.get("actions"))
+            cfg, notices = Pi05Config.from_dict({**raw_cfg, **self.overrides}), []
+            resolve_tokenizer(cfg, directory, notices)  # acts only where the vocabulary needs a file and none is set
+            show_notices(notices, str(directory))
+            return self._assign(cfg, weights, layout)
+        plan = plan_load(directory, overrides=self.overrides, norm_stats=self.norm_stats)
+        show_notices(plan.notices, str(directory))
+        require_tokenizer(plan)
+        buffers = {}
+        for what, use in plan.normalizers.items():
+            buffers[f"{what}_normalizer.offset"], buffers[f"{what}_normalizer.scale"] = use.offset, use.scale
+        return self._assign(plan.config, weights, layout, buffers)
 
+    @staticmethod
+    def _assign(cfg: Pi05Config, weights: Path, layout: str, buffers: dict | None = None) -> Pi05Policy:
+        """Build on the meta device, read and rename the tensors, check them, assign them as float32."""
         with torch.device("meta"):
             policy = Pi05Policy(cfg)
         expected = {k: v.shape for k, v in policy.state_dict().items()}
@@ -99,9 +104,10 @@ class Pi05Backbone(Backbone):
         if layout != io.OURS:
             state, names, dropped, unknown = io.map_foreign_state(state, layout)
             if dropped:
-                log.info("π0.5 load: ignored %d unused keys: %s", len(dropped), ", ".join(dropped))
-            state.update(self._normalizer_buffers(cfg, stats, directory))
-        io.check_state(expected, state, source=str(directory), layout=layout, names=names, unknown=unknown)
+                show_notices([f"ignored {len(dropped)} keys π0.5 never reads: {', '.join(sorted(dropped))}"],
+                             str(weights.parent))
+            state.update(buffers or {})
+        io.check_state(expected, state, source=str(weights.parent), layout=layout, names=names, unknown=unknown)
         for k in list(state):  # one tensor at a time, so a bf16 file never sits twice in memory as float32
             if state[k].is_floating_point():
                 state[k] = state[k].to(torch.float32)
@@ -111,21 +117,22 @@ class Pi05Backbone(Backbone):
         policy.eval()
         return policy
 
+    # ---------------------------------------------------------------------------------------------- inspect
     @staticmethod
-    def _normalizer_buffers(cfg: Pi05Config, stats, directory: Path) -> dict[str, torch.Tensor]:
-        """Our normaliser buffers from a foreign checkpoint's statistics (identity where there are none)."""
-        out = {}
-        state_stats, action_stats = stats if stats else (None, None)
-        for what, dim, mode, st in (("state", cfg.state_dim, cfg.state_normalization, state_stats),
-                                    ("action", cfg.action_dim, cfg.action_normalization, action_stats)):
-            norm = AffineNormalizer(dim, mode if st is not None else "identity")
-            if st is not None:
-                norm.set_stats(st)
-            elif mode != "identity":
-                log.warning("π0.5 load: no %s statistics found in %s; the %s normaliser is left as identity "
-                            "(values must already be normalised)", what, directory, what)
-            out[f"{what}_normalizer.offset"], out[f"{what}_normalizer.scale"] = norm.offset, norm.scale
-        return out
+    def claims_checkpoint(directory: Path) -> bool:
+        """Whether ``directory`` holds π0.5 weights in any layout this backbone reads (header only)."""
+        try:
+            return io.detect_layout(read_weights_header(directory)[0]) in (io.OURS, io.LEROBOT, io.OPENPI)
+        except (io.CheckpointError, InspectError, OSError, ValueError):
+            return False
+
+    def inspect(self, directory: Path, *, device: str = "cuda", dtype: str = "float32", batch_size: int = 32,
+                gradient_checkpointing: bool = False):
+        """Describe a checkpoint without allocating its weights (:func:`.inspect.inspect_pi05`)."""
+        from .inspect import inspect_pi05
+
+        return inspect_pi05(directory, overrides=self.overrides, norm_stats=self.norm_stats, device=device,
+                            dtype=dtype, batch_size=batch_size, gradient_checkpointing=gradient_checkpointing)
 
     def default_training(self) -> dict:
         """LeRobot's π0.5 fine-tuning recipe (AdamW, peak lr 2.5e-5, betas (0.9, 0.95), weight decay 0.01,

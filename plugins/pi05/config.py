@@ -24,7 +24,11 @@ SIGLIP_SO400M = dict(vision_width=1152, vision_depth=27, vision_heads=16, vision
 #: The PaliGemma vocabulary (SentencePiece model ``paligemma_tokenizer.model``).
 PALIGEMMA_VOCAB_SIZE = 257152
 
-NORMALIZATION_MODES = ("min_max", "mean_std", "quantiles", "identity")
+#: ``quantiles`` maps [q01, q99] to [-1, 1], ``quantile10`` maps [q10, q90] (LeRobot's ``QUANTILE10``)
+NORMALIZATION_MODES = ("min_max", "mean_std", "quantiles", "quantile10", "identity")
+
+#: ``tokenizer_path`` value that asks for the built-in byte tokenizer explicitly (any vocabulary size)
+BYTE_TOKENIZER = "byte"
 
 
 @dataclass
@@ -49,8 +53,15 @@ class Pi05Config:
     n_action_steps: int = 50
     max_action_dim: int = 32
     #: the normalised state is zero-padded to this many entries before it is written into the prompt
-    #: (LeRobot pads to 32); ``None`` writes exactly ``state_dim`` bins (openpi's tokenizer)
+    #: (LeRobot before its 2026 transformers-v5 update pads to 32); ``None`` writes exactly ``state_dim`` bins
+    #: (openpi's tokenizer, newer LeRobot)
     max_state_dim: int | None = 32
+    #: write the discretised state into the prompt (π0.5's recipe); ``False``: openpi's ``discrete_state_input=False``
+    #: prompt, ``<instruction>`` then ``"\n"`` with no state (openpi's ``pi05_libero`` was trained so)
+    discrete_state_input: bool = True
+    #: per action dimension, whether the model predicts it relative to the current (raw) state, ``action - state``
+    #: (LeRobot's ``use_relative_actions``); ``None``: absolute actions
+    relative_action_mask: tuple[bool, ...] | None = None
     # ------------------------------------------------------------------ SigLIP vision tower
     image_size: int = 224
     patch_size: int = 14
@@ -89,7 +100,8 @@ class Pi05Config:
     max_period: float = 4.0
     # ------------------------------------------------------------------ tokenizer
     #: a SentencePiece model file (the PaliGemma tokenizer for real checkpoints); ``None``: the built-in
-    #: byte tokenizer (ids 0 pad, 1 bos, 2 eos, 3 + byte), for tiny models
+    #: byte tokenizer (ids 0 pad, 1 bos, 2 eos, 3 + byte) when ``vocab_size`` is byte-sized (<= 259), an error
+    #: otherwise (no silent fallback); ``"byte"``: the byte tokenizer whatever the vocabulary size
     tokenizer_path: str | None = None
     tokenizer_max_length: int = 200
     # ------------------------------------------------------------------ normalisation
@@ -99,6 +111,8 @@ class Pi05Config:
 
     def __post_init__(self):
         self.image_keys = tuple(self.image_keys)
+        if self.relative_action_mask is not None:
+            self.relative_action_mask = tuple(bool(m) for m in self.relative_action_mask)
         if self.type != "pi05":
             raise ValueError(f"a Pi05Config has type 'pi05', not {self.type!r}")
         if not self.image_keys:
@@ -111,6 +125,7 @@ class Pi05Config:
             raise ValueError(f"action_dim ({self.action_dim}) must be in [1, max_action_dim={self.max_action_dim}]")
         if self.max_state_dim is not None and self.state_dim > self.max_state_dim:
             raise ValueError(f"state_dim ({self.state_dim}) exceeds max_state_dim ({self.max_state_dim})")
+        self._check_relative_actions()
         if self.image_size % self.patch_size:
             raise ValueError(f"image_size {self.image_size} is not a multiple of patch_size {self.patch_size}")
         if self.vision_width % self.vision_heads:
@@ -133,6 +148,16 @@ class Pi05Config:
         if self.num_inference_steps < 1:
             raise ValueError("num_inference_steps must be >= 1")
 
+    def _check_relative_actions(self) -> None:
+        mask = self.relative_action_mask
+        if mask is None:
+            return
+        if len(mask) != self.action_dim:
+            raise ValueError(f"relative_action_mask has {len(mask)} entries, action_dim is {self.action_dim}")
+        if any(mask) and self.state_dim < len(mask):
+            raise ValueError(f"relative actions subtract the state's first {len(mask)} entries, but state_dim is "
+                             f"{self.state_dim}")
+
     # ------------------------------------------------------------------ derived sizes
     @property
     def num_patches(self) -> int:
@@ -147,6 +172,8 @@ class Pi05Config:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["image_keys"] = list(self.image_keys)
+        if self.relative_action_mask is not None:
+            d["relative_action_mask"] = list(self.relative_action_mask)
         return d
 
     @classmethod
@@ -165,7 +192,7 @@ class Pi05Config:
             image_size=16, patch_size=8, vision_width=32, vision_depth=2, vision_heads=2, vision_mlp_dim=64,
             vocab_size=300, width=48, depth=2, mlp_dim=96, num_heads=2, num_kv_heads=1, head_dim=16,
             expert_width=32, expert_depth=2, expert_mlp_dim=64, expert_num_heads=2, expert_num_kv_heads=1,
-            expert_head_dim=16, num_inference_steps=10, tokenizer_max_length=64,
+            expert_head_dim=16, num_inference_steps=10, tokenizer_max_length=64, tokenizer_path=BYTE_TOKENIZER,
         )
         d.update(overrides)
         return cls(**d)

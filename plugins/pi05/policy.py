@@ -20,7 +20,7 @@ from .flow import sample_time
 from .model import Pi05Model
 from .normalizer import AffineNormalizer
 from .preprocess import preprocess_images
-from .tokenizer import discretize_state, make_tokenizer, pi05_prompt, tokenize_prompts
+from .tokenizer import clean_instruction, discretize_state, make_tokenizer, pad_token_ids, pi05_prompt, prompt_token_ids
 
 
 def _randn(shape, generator: torch.Generator | None, device) -> torch.Tensor:
@@ -34,10 +34,10 @@ class Pi05Policy(Policy):
     def __init__(self, config: Pi05Config):
         super().__init__()
         self.config = config
+        self.tokenizer = make_tokenizer(config.tokenizer_path, config.vocab_size)  # first: fails fast, uses no RNG
         self.model = Pi05Model(config)
         self.state_normalizer = AffineNormalizer(config.state_dim, config.state_normalization)
         self.action_normalizer = AffineNormalizer(config.action_dim, config.action_normalization)
-        self.tokenizer = make_tokenizer(config.tokenizer_path, config.vocab_size)
 
     # --------------------------------------------------------------------------------------------- shapes
     @property
@@ -76,14 +76,29 @@ class Pi05Policy(Policy):
         arr = self._current(obs[key]).detach().cpu().numpy()
         return [decode_instruction(a) or self.config.default_prompt for a in arr]
 
-    def prompts(self, obs: dict) -> list[str]:
-        """``"Task: ..., State: <256-bin state>;\\nAction: "`` per sample (state normalised first)."""
-        self._batch_size(obs)  # a clear error when the state is missing
+    def state_bins(self, obs: dict):
+        """The discretised normalised state written into each prompt (zero-padded to ``max_state_dim``), or
+        ``None`` per sample when the model was trained without it (``discrete_state_input=False``)."""
+        b = self._batch_size(obs)  # a clear error when the state is missing
+        if not self.config.discrete_state_input:
+            return [None] * b
         state = self.state_normalizer.normalize(self._current(obs[self.config.state_key]).float().to(self.device))
         if self.config.max_state_dim is not None:
             state = F.pad(state, (0, self.config.max_state_dim - state.shape[-1]))
-        bins = discretize_state(state.detach().cpu().numpy())
-        return [pi05_prompt(text, row) for text, row in zip(self.instructions(obs), bins)]
+        return discretize_state(state.detach().cpu().numpy())
+
+    def prompts(self, obs: dict) -> list[str]:
+        """``"Task: ..., State: <256-bin state>;\\nAction: "`` per sample (state normalised first); the cleaned
+        instruction and ``"\\n"`` when the state is not part of the prompt."""
+        bins = self.state_bins(obs)
+        return [pi05_prompt(text, row) if row is not None else clean_instruction(text) + "\n"
+                for text, row in zip(self.instructions(obs), bins)]
+
+    def prompt_tokens(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Token ids and validity mask ``(B, tokenizer_max_length)`` of the prompts."""
+        ids = [prompt_token_ids(self.tokenizer, text, row) for text, row in zip(self.instructions(obs),
+                                                                                self.state_bins(obs))]
+        return pad_token_ids(self.tokenizer, ids, self.config.tokenizer_max_length, self.device)
 
     def encode_observation(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """Prefix embeddings and validity mask of an observation window (cameras missing from ``obs`` become
@@ -101,12 +116,26 @@ class Pi05Policy(Policy):
             else:
                 images.append(-torch.ones(b, 3, c.image_size, c.image_size, device=dev))
                 masks.append(torch.zeros(b, dtype=torch.bool, device=dev))
-        tokens, token_mask = tokenize_prompts(self.tokenizer, self.prompts(obs), c.tokenizer_max_length, dev)
+        tokens, token_mask = self.prompt_tokens(obs)
         return self.model.embed_prefix(images, masks, tokens, token_mask)
 
-    def normalized_actions(self, action: torch.Tensor) -> torch.Tensor:
-        """Normalised action chunk zero-padded to ``max_action_dim``: ``(B, chunk_size, max_action_dim)``."""
-        a = self.action_normalizer.normalize(action[:, : self.horizon].float().to(self.device))
+    def _relative_offset(self, obs: dict | None) -> torch.Tensor:
+        """``(B, 1, action_dim)``: the current raw state on the relative dimensions, 0 on the absolute ones."""
+        mask = self.config.relative_action_mask
+        if obs is None or self.config.state_key not in obs:
+            raise ValueError(f"this π0.5 policy predicts actions relative to the state (relative_action_mask "
+                             f"{list(mask)}): the observation with {self.config.state_key!r} is needed to convert them")
+        state = self._current(obs[self.config.state_key]).float().to(self.device)[..., : len(mask)]
+        return (state * torch.tensor(mask, dtype=state.dtype, device=state.device))[:, None]
+
+    def normalized_actions(self, action: torch.Tensor, obs: dict | None = None) -> torch.Tensor:
+        """Normalised action chunk zero-padded to ``max_action_dim``: ``(B, chunk_size, max_action_dim)``; made
+        relative to the current state of ``obs`` first where the config says so (LeRobot's order: relative, then
+        normalise)."""
+        a = action[:, : self.horizon].float().to(self.device)
+        if self.config.relative_action_mask is not None:
+            a = a - self._relative_offset(obs)
+        a = self.action_normalizer.normalize(a)
         return F.pad(a, (0, self.config.max_action_dim - a.shape[-1]))
 
     # -------------------------------------------------------------------------------------------- training
@@ -127,7 +156,7 @@ class Pi05Policy(Policy):
                 noise: torch.Tensor | None = None) -> torch.Tensor:
         """Per-sample flow-matching loss ``mean((v_theta(x_t, t) - (noise - a))^2)`` over the chunk and the real
         action dimensions, ``x_t = t noise + (1 - t) a`` in normalised action space; shape ``(B,)``."""
-        actions = self.normalized_actions(batch["action"])
+        actions = self.normalized_actions(batch["action"], batch["obs"])
         b = actions.shape[0]
         if noise is None or time is None:
             drawn_noise, drawn_time = self.draw_noise_and_time(b, generator)
@@ -161,7 +190,15 @@ class Pi05Policy(Policy):
             noise = _randn((b, self.config.chunk_size, self.config.max_action_dim), generator, self.device)
         x0 = self.model.sample(prefix_embs, prefix_pad, noise.to(self.device).float(),
                                self.config.num_inference_steps, use_cache=use_cache)
-        return self.action_normalizer.unnormalize(x0[..., : self.config.action_dim].float())
+        return self.task_actions(x0, obs)
+
+    def task_actions(self, x: torch.Tensor, obs: dict | None = None) -> torch.Tensor:
+        """Model-space actions ``(B, chunk, >= action_dim)`` -> the task's units: unnormalised, then (relative
+        actions) the current state of ``obs`` added back. Samplers outside this class should call this."""
+        actions = self.action_normalizer.unnormalize(x[..., : self.config.action_dim].float())
+        if self.config.relative_action_mask is not None:
+            actions = actions + self._relative_offset(obs)
+        return actions
 
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None):

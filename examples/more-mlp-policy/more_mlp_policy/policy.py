@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from more_framework.plugin_api import Policy
+
 
 @dataclass
 class MLPPolicyConfig:
@@ -30,7 +32,7 @@ class MLPPolicyConfig:
         return d
 
 
-class MLPPolicy(nn.Module):
+class MLPPolicy(Policy):
     def __init__(self, config: MLPPolicyConfig):
         super().__init__()
         self.config = config
