@@ -166,14 +166,33 @@ def train(
     record: str | None = typer.Option(None, "--record", help="also write the run's record to "
                                       "results/records/NAME.json (the results tables read these)"),
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
+    show_recipe: bool = typer.Option(False, "--show-recipe", help="print the resolved training recipe, with "
+                                     "where each value comes from, and stop (no training)"),
 ):
-    """Train a policy from demonstrations (a base policy, or a filtered-retrain reference with keep_modes)."""
+    """Train a policy from demonstrations (a base policy, or a filtered-retrain reference with keep_modes).
+
+    The training recipe: the spec's `training` keys (steps, batch_size, lr, weight_decay, betas, warmup_steps,
+    ema_power, ema_max_decay, checkpoint_every, log_every; an unknown or ill-typed key is a spec error) over the
+    backbone's default_training() over the framework defaults (Diffusion Policy's recipe: a backbone that does
+    not name warm-up or EMA gets them). Every run prints the resolved recipe with the source of each value
+    (--show-recipe prints it alone); docs/spec.md describes each key. Away from a terminal, progress is written
+    as a line every MORE_PROGRESS_INTERVAL seconds (default 30); MORE_PROGRESS=0 turns it off.
+    """
     from .spec.loader import load_yaml_model
     from .spec.train_schema import TrainSpec
     from .training.run import run_training
 
     try:
         s = load_yaml_model(Path(spec), TrainSpec, list(overrides or []))
+        if show_recipe:
+            from .plugin_api.manager import default_registry
+            from .training.run import training_recipe
+
+            backbone = default_registry().create("backbone", s.backbone.name)  # a PluginError is shown as is
+            resolved = training_recipe(s, backbone, spec)
+            console.print(f"recipe of {s.name} (backbone {backbone.name}):\n" + "\n".join(resolved.lines()),
+                          highlight=False, markup=False)
+            return
         _check_record(record, overwrite_record)
         rep = run_training(s, source=spec)
         _write_record(rep, "train", record, overwrite_record)

@@ -1,9 +1,16 @@
-"""Rich progress bars shared by training, editing and evaluation (quiet when not attached to a terminal)."""
+"""Progress shared by training, editing and evaluation.
+
+On a terminal, a rich progress bar. Elsewhere (a log file, a pipe, a batch job), plain progress lines instead,
+written at most once every ``MORE_PROGRESS_INTERVAL`` seconds (default 30) per bar, with a last line when such a
+bar finishes, so that a long run shows it is alive without flooding the log; a bar that finishes before the
+first interval writes nothing. ``MORE_PROGRESS=0`` turns progress off, ``MORE_PROGRESS=1`` forces the bar.
+"""
 
 from __future__ import annotations
 
 import os
 import sys
+import time
 from contextlib import contextmanager
 
 from rich.console import Console
@@ -29,16 +36,86 @@ class _Bar:
                 self._p.update(self._id, **fields)
 
 
+#: seconds between two progress lines of one bar when not on a terminal
+DEFAULT_LINE_INTERVAL_S = 30.0
+
+
+def _fmt_s(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+class _LineBar:
+    """A progress bar as plain lines on the console (stderr), at most one every ``interval`` seconds."""
+
+    def __init__(self, total: float, description: str, interval: float):
+        self.total, self.description, self.interval = total, description, interval
+        self.completed = 0.0
+        self.t0 = self._last = time.monotonic()
+        self.printed = 0
+
+    def _line(self, now: float) -> None:
+        elapsed = now - self.t0
+        done = f"{self.completed:g}/{self.total:g}"
+        if self.total:
+            done += f" ({100 * self.completed / self.total:.0f}%)"
+        left = ""
+        if 0 < self.completed < self.total:
+            left = f", ~{_fmt_s(elapsed * (self.total - self.completed) / self.completed)} left"
+        console.print(f"{self.description}: {done}, {_fmt_s(elapsed)} elapsed{left}", markup=False,
+                      highlight=False)
+        self._last, self.printed = now, self.printed + 1
+
+    def advance(self, n: float = 1) -> None:
+        self.completed += n
+        now = time.monotonic()
+        if n and now - self._last >= self.interval:
+            self._line(now)
+
+    def update(self, **fields) -> None:
+        if fields.get("description") is not None:
+            self.description = fields["description"]
+        for k in ("total", "completed"):
+            if fields.get(k) is not None:
+                setattr(self, k, fields[k])
+
+    def finish(self) -> None:
+        if self.printed:  # a bar that wrote nothing while it ran stays silent
+            self._line(time.monotonic())
+
+
+def progress_mode() -> str:
+    """``"bar"`` (a terminal, or ``MORE_PROGRESS=1``), ``"lines"`` (not a terminal) or ``"off"``
+    (``MORE_PROGRESS=0``)."""
+    env = os.environ.get("MORE_PROGRESS")
+    if env == "0":
+        return "off"
+    return "bar" if env == "1" or sys.stderr.isatty() else "lines"
+
+
 def progress_enabled() -> bool:
-    if os.environ.get("MORE_PROGRESS") == "0":
-        return False
-    return os.environ.get("MORE_PROGRESS") == "1" or sys.stderr.isatty()
+    """Whether a rich progress bar is shown (a terminal, or ``MORE_PROGRESS=1``)."""
+    return progress_mode() == "bar"
+
+
+def line_interval() -> float:
+    """``MORE_PROGRESS_INTERVAL`` (seconds between progress lines), default :data:`DEFAULT_LINE_INTERVAL_S`."""
+    try:
+        return max(0.0, float(os.environ.get("MORE_PROGRESS_INTERVAL", DEFAULT_LINE_INTERVAL_S)))
+    except ValueError:
+        return DEFAULT_LINE_INTERVAL_S
 
 
 @contextmanager
 def progress_bar(total: int, description: str):
-    if not progress_enabled():
+    mode = progress_mode()
+    if mode == "off":
         yield _Bar(None, None)
+        return
+    if mode == "lines":
+        bar = _LineBar(total, description, line_interval())
+        yield bar
+        bar.finish()
         return
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_serializer, field_validator
 
+from ..training.recipe import TrainingOverrides
 from .schema import EvalSection, PluginRef, _Strict, check_entry_name
 
 
@@ -37,7 +38,9 @@ class TrainSpec(_Strict):
     keep_modes: list[str] | None = Field(
         default=None, description="train only on episodes of these modes (the filtered-retrain reference)")
     only_successful: bool = True
-    training: dict[str, Any] = Field(default_factory=dict, description="overrides of the backbone's recipe")
+    training: TrainingOverrides = Field(
+        default_factory=TrainingOverrides,
+        description="recipe keys (more_framework.training.recipe.TrainRecipe) over the backbone's default_training()")
     seed: int = 0
     eval: EvalSection = Field(default_factory=EvalSection)
     targets: list[list[str]] | None = Field(
@@ -45,3 +48,8 @@ class TrainSpec(_Strict):
     publish: TrainPublish
     state_dir: str = Field(default="runs/train/{name}/state", description="resumable training snapshots")
     output_dir: str = "runs/train/{name}"
+
+    @field_serializer("training")
+    def _only_keys_given(self, v, info):
+        """The keys the spec names, as written (a key left out is the backbone's or the framework's)."""
+        return v.model_dump(mode=info.mode, exclude_unset=True)

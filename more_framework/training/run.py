@@ -1,18 +1,25 @@
 """``more train``: train a backbone on (optionally mode-filtered) demonstrations, evaluate it closed-loop, and
-publish it to the zoo with provenance. With ``keep_modes`` this is the filtered-retrain reference."""
+publish it to the zoo with provenance. With ``keep_modes`` this is the filtered-retrain reference.
+
+:func:`run_training` is the sequence of the steps below, each a function with one job: create the plugins,
+resolve the recipe, load and filter the demonstrations, build the policy, train, evaluate, publish, report.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
-from ..data.episodes import load_episodes
-from ..data.windows import make_windows
+from ..data.episodes import Episode, load_episodes
+from ..data.windows import Windows, make_windows
 from ..eval.metrics import avg_max, rollout_summary
 from ..eval.rollout import rollout_policy
+from ..plugin_api.interfaces import Backbone, Labeler, Policy, Task
 from ..plugin_api.manager import PluginError, default_registry
 from ..progress import console
 from ..report.plots import plot_rollouts
@@ -21,7 +28,19 @@ from ..spec.loader import SpecError
 from ..spec.train_schema import TrainSpec
 from ..zoo.provenance import code_fingerprint, dataset_fingerprint, environment_info
 from ..zoo.store import ZooStore
-from .trainer import TrainRecipe, check_state_dir, train_policy
+from .recipe import ResolvedRecipe, TrainRecipe, resolve_recipe
+from .trainer import check_state_dir, train_policy
+
+
+@dataclass
+class TrainingData:
+    """The demonstrations a training uses, after labeling and filtering."""
+
+    dataset: Path
+    episodes: list[Episode]
+    kept: list[int]  # indices of the kept episodes in the dataset
+    counts: dict[str, int]  # kept episodes per mode
+    fingerprint: str
 
 
 def _state_key(spec: TrainSpec, recipe: TrainRecipe, data_fp: str, kept: list[int]) -> str:
@@ -30,15 +49,17 @@ def _state_key(spec: TrainSpec, recipe: TrainRecipe, data_fp: str, kept: list[in
     d = spec.model_dump(mode="json")
     for k in ("description", "eval", "publish", "state_dir", "output_dir", "targets", "zoo", "name"):
         d.pop(k, None)
-    d["recipe"] = {k: list(v) if isinstance(v, tuple) else v for k, v in recipe.__dict__.items()
-                   if k not in ("checkpoint_every", "log_every")}
+    d["recipe"] = {k: v for k, v in recipe.to_dict().items() if k not in ("checkpoint_every", "log_every")}
     d["data_fingerprint"], d["episodes_kept"] = data_fp, kept
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
-def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
-    t0 = time.time()
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+def _kind(spec: TrainSpec) -> str:
+    return "filtered_retrain" if spec.keep_modes else "base"
+
+
+def create_plugins(spec: TrainSpec, source: str) -> tuple[Task, Backbone, Labeler]:
+    """The task, backbone and labeler the spec names; a missing plugin or a bad option is a SpecError."""
     reg = default_registry()
     try:
         task = reg.create("task", spec.task.name, spec.task.options)
@@ -46,44 +67,60 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
         labeler = reg.create("labeler", spec.labeler.name, spec.labeler.options)
     except PluginError as e:
         raise SpecError(source, [str(e)]) from None
-    # the code that computes this run's numbers, fingerprinted before any of it runs
-    code = code_fingerprint([task, backbone, labeler])
-    environment = environment_info()
     if spec.keep_modes:
         bad = [m for m in spec.keep_modes if m not in task.modes]
         if bad:
             raise SpecError(source, [f"keep_modes: {bad} are not modes of {task.name!r} ({list(task.modes)})"])
-    # before any work: a state_dir that is not a training state, or that another training holds, is refused
-    state_dir = check_state_dir(find_path(".") / spec.state_dir.format(name=spec.name))
+    return task, backbone, labeler
+
+
+def training_recipe(spec: TrainSpec, backbone: Backbone, source: str = "<spec>") -> ResolvedRecipe:
+    """The recipe this spec trains with: the spec's ``training`` keys over the backbone's ``default_training()``
+    over the framework defaults, with the source of each value (``more train --show-recipe`` prints it)."""
+    overrides = spec.training.model_dump(exclude_unset=True)
+    return resolve_recipe(backbone.name, backbone.default_training(), overrides, source)
+
+
+def load_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str) -> TrainingData:
+    """Load the dataset, label its episodes and keep those the spec asks for (successful ones, of
+    ``keep_modes``); an absent dataset or an empty selection is a SpecError."""
     dataset = find_path(spec.dataset)
     if not dataset.is_dir():
         raise SpecError(source, [f"dataset: {spec.dataset!r} does not exist; make it with `more demos {task.name}`"])
-    episodes, meta = load_episodes(dataset)
+    episodes, _ = load_episodes(dataset)
     labels = labeler.label(episodes, task)
     keep = [i for i, (e, m) in enumerate(zip(episodes, labels))
             if (e.success or not spec.only_successful) and (not spec.keep_modes or m in spec.keep_modes)]
     if not keep:
         raise SpecError(source, ["no episode is left after filtering (keep_modes / only_successful)"])
-    episodes = [episodes[i] for i in keep]
     kept_labels = [labels[i] for i in keep]
     counts = {m: kept_labels.count(m) for m in task.modes}
-    console.print(f"[bold]more train[/bold] {spec.name}: {len(episodes)} demonstrations {counts}")
+    return TrainingData(dataset, [episodes[i] for i in keep], keep, counts, dataset_fingerprint(dataset))
 
-    obs_shapes = {k: tuple(v.shape[1:]) for k, v in episodes[0].observations.items()}
-    data_fp = dataset_fingerprint(dataset)
-    # seeded before the model is built: the same spec and seed give the same initial and final weights
+
+def build_policy(spec: TrainSpec, backbone: Backbone, data: TrainingData) -> tuple[Policy, Windows]:
+    """A freshly initialised policy (seeded: the same spec and seed give the same initial weights) and the
+    training windows cut with its observation and action horizons."""
+    ep = data.episodes[0]
+    obs_shapes = {k: tuple(v.shape[1:]) for k, v in ep.observations.items()}
     torch.manual_seed(spec.seed)
-    policy = backbone.build(spec.backbone.config, obs_shapes=obs_shapes, action_dim=episodes[0].actions.shape[1])
-    windows = make_windows(episodes, policy.n_obs_steps, policy.horizon)
-    recipe = TrainRecipe.from_dict({**backbone.default_training(), **spec.training})
+    policy = backbone.build(spec.backbone.config, obs_shapes=obs_shapes, action_dim=ep.actions.shape[1])
+    return policy, make_windows(data.episodes, policy.n_obs_steps, policy.horizon)
+
+
+def train(spec: TrainSpec, policy: Policy, windows: Windows, recipe: TrainRecipe, data: TrainingData,
+          state_dir: Path, code: dict) -> dict:
+    """Fit the normalisers (unless resuming) and train ``policy`` in place, snapshotting into ``state_dir``;
+    returns the training summary of :func:`~more_framework.training.trainer.train_policy`."""
     if not (state_dir / "state.json").exists():
         policy.fit_normalizers(windows.obs, windows.action)
-    out = find_path(".") / spec.output_dir.format(name=spec.name)
-    out.mkdir(parents=True, exist_ok=True)
-    key = _state_key(spec, recipe, data_fp, [k for k in keep])
-    summary = train_policy(policy, windows, recipe, seed=spec.seed, state_dir=state_dir,
-                           description=f"train {spec.name}", state_key=key, code=code)
+    key = _state_key(spec, recipe, data.fingerprint, list(data.kept))
+    return train_policy(policy, windows, recipe, seed=spec.seed, state_dir=state_dir,
+                        description=f"train {spec.name}", state_key=key, code=code)
 
+
+def evaluate(spec: TrainSpec, task: Task, policy: Policy, out: Path) -> dict:
+    """Closed-loop rollouts of the trained policy: SR per target, TCR and modes; the rollouts' plot in ``out``."""
     seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
     eps = rollout_policy(task, policy, seeds, split=spec.eval.split, sample_seed=spec.seed,
                          description=f"eval: {spec.name}")
@@ -100,35 +137,75 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     console.print(f"eval: TCR {metrics['tcr']:.1f}, modes {metrics['modes']}, SR per target "
                   + ", ".join(f"{k} {v['sr']:.1f}" for k, v in rows.items()))
     plot_rollouts(task, [(spec.name, eps, modes)], list(task.modes), out / "rollouts.png")
+    return metrics
 
-    entry_ref = None
-    if spec.publish.enabled:
-        zoo = ZooStore(find_path(spec.publish.zoo or spec.zoo))
-        prov = {
-            "kind": "filtered_retrain" if spec.keep_modes else "base",
-            "backbone": backbone.name,
-            "task": task.name,
-            "parent": None,
-            "spec": spec.model_dump(mode="json"),
-            "training": {"recipe": recipe.__dict__, "seed": spec.seed, "steps": summary["steps"],
-                         "wall_s": summary["wall_s"], "segments": summary["segments"], "final_loss": summary["log"][-1]["loss"] if summary["log"]
-                         else None},
-            "data": {"dataset": str(spec.dataset), "fingerprint": data_fp,
-                     "episodes": counts, "keep_modes": spec.keep_modes},
-            "code": code,
-            "environment": environment,
-            "metrics": metrics,
-        }
-        entry_ref = zoo.publish(spec.publish.name, lambda d: backbone.save(policy, d), prov).ref
-        console.print(f"published {entry_ref}")
-    report = {"name": spec.name, "kind": "filtered_retrain" if spec.keep_modes else "base",
-              "task": task.name, "backbone": backbone.name, "metrics": metrics, "zoo_entry": entry_ref,
-              "training": summary, "recipe": {k: list(v) if isinstance(v, tuple) else v
-                                              for k, v in recipe.__dict__.items()},
-              "data": {"dataset": str(spec.dataset), "fingerprint": data_fp, "episodes": counts,
-                       "keep_modes": spec.keep_modes},
+
+def _data_section(spec: TrainSpec, data: TrainingData) -> dict:
+    return {"dataset": str(spec.dataset), "fingerprint": data.fingerprint, "episodes": data.counts,
+            "keep_modes": spec.keep_modes}
+
+
+def publish(spec: TrainSpec, task: Task, backbone: Backbone, policy: Policy, resolved: ResolvedRecipe,
+            data: TrainingData, summary: dict, metrics: dict, code: dict, environment: dict) -> str | None:
+    """Publish the trained policy to the zoo with its provenance (unless ``publish.enabled`` is false);
+    returns the entry's reference."""
+    if not spec.publish.enabled:
+        return None
+    zoo = ZooStore(find_path(spec.publish.zoo or spec.zoo))
+    prov = {
+        "kind": _kind(spec),
+        "backbone": backbone.name,
+        "task": task.name,
+        "parent": None,
+        "spec": spec.model_dump(mode="json"),
+        "training": {"recipe": resolved.recipe.to_dict(), "recipe_sources": resolved.sources, "seed": spec.seed,
+                     "steps": summary["steps"], "wall_s": summary["wall_s"], "segments": summary["segments"],
+                     "final_loss": summary["log"][-1]["loss"] if summary["log"] else None},
+        "data": _data_section(spec, data),
+        "code": code,
+        "environment": environment,
+        "metrics": metrics,
+    }
+    ref = zoo.publish(spec.publish.name, lambda d: backbone.save(policy, d), prov).ref
+    console.print(f"published {ref}")
+    return ref
+
+
+def write_report(out: Path, spec: TrainSpec, task: Task, backbone: Backbone, resolved: ResolvedRecipe,
+                 data: TrainingData, summary: dict, metrics: dict, entry_ref: str | None, code: dict,
+                 environment: dict, started: str, t0: float) -> dict:
+    """The run's report, written to ``out/report.json`` and returned."""
+    report = {"name": spec.name, "kind": _kind(spec), "task": task.name, "backbone": backbone.name,
+              "metrics": metrics, "zoo_entry": entry_ref, "training": summary, "recipe": resolved.recipe.to_dict(),
+              "recipe_sources": resolved.sources, "data": _data_section(spec, data),
               "eval": {"seeds": spec.eval.seeds, "seed_start": spec.eval.seed_start, "split": spec.eval.split},
               "code": code, "environment": environment, "started": started, "spec": spec.model_dump(mode="json"),
               "wall_s": time.time() - t0}
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     return report
+
+
+def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
+    t0 = time.time()
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    task, backbone, labeler = create_plugins(spec, source)
+    # the code that computes this run's numbers, fingerprinted before any of it runs
+    code = code_fingerprint([task, backbone, labeler])
+    environment = environment_info()
+    resolved = training_recipe(spec, backbone, source)
+    # before any work: a state_dir that is not a training state, or that another training holds, is refused
+    state_dir = check_state_dir(find_path(".") / spec.state_dir.format(name=spec.name))
+    data = load_training_data(spec, task, labeler, source)
+    console.print(f"[bold]more train[/bold] {spec.name}: {len(data.episodes)} demonstrations {data.counts}")
+    console.print("recipe (from the spec, the backbone's default_training(), or the framework default):\n"
+                  + "\n".join(resolved.lines()), highlight=False, markup=False)
+    policy, windows = build_policy(spec, backbone, data)
+    out = find_path(".") / spec.output_dir.format(name=spec.name)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = train(spec, policy, windows, resolved.recipe, data, state_dir, code)
+    final = f", final loss {summary['log'][-1]['loss']:.4g}" if summary["log"] else ""
+    console.print(f"trained {summary['steps']} steps in {summary['wall_s']:.0f} s{final}")
+    metrics = evaluate(spec, task, policy, out)
+    entry_ref = publish(spec, task, backbone, policy, resolved, data, summary, metrics, code, environment)
+    return write_report(out, spec, task, backbone, resolved, data, summary, metrics, entry_ref, code,
+                        environment, started, t0)

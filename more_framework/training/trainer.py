@@ -2,7 +2,8 @@
 
 The loop is the backbone-agnostic part of Diffusion Policy's recipe: AdamW, cosine schedule with warm-up, an
 EMA of the weights (diffusers' ``EMAModel``), random windows from the demonstrations. The backbone supplies the
-loss (``policy.bc_loss``) and the default hyper-parameters (``Backbone.default_training``).
+loss (``policy.bc_loss``) and the default hyper-parameters (``Backbone.default_training``); the recipe's keys,
+defaults and validation are in :mod:`more_framework.training.recipe` (``TrainRecipe`` is importable from here too).
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import json
 import os
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -24,27 +24,7 @@ from ..atomic import atomic_directory, protected_reason
 from ..data.windows import Windows
 from ..plugin_api.interfaces import Policy
 from ..progress import console, progress_bar
-
-
-@dataclass
-class TrainRecipe:
-    steps: int = 20000
-    batch_size: int = 128
-    lr: float = 5e-4
-    weight_decay: float = 1e-6
-    betas: tuple[float, float] = (0.95, 0.999)
-    warmup_steps: int = 500
-    ema_power: float = 0.75
-    ema_max_decay: float = 0.9999
-    checkpoint_every: int = 1000
-    log_every: int = 500
-
-    @classmethod
-    def from_dict(cls, d: dict) -> TrainRecipe:
-        d = dict(d)
-        if "betas" in d:
-            d["betas"] = tuple(d["betas"])
-        return cls(**d)
+from .recipe import TrainRecipe
 
 
 def _save_state(path: Path, policy, ema: EMAModel, opt, sched, step: int, rng_state, log: list,
