@@ -2,6 +2,7 @@
 through the ``more_framework`` entry-point group."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -159,3 +160,110 @@ def test_cli_works_beside_broken_plugins(broken_site):
     r = subprocess.run([sys.executable, "-m", "more_framework.cli", "spec", "validate", "specs/push_t.yaml"],
                        capture_output=True, text=True, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------------- the worked example, end to end
+def _more(site: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``more ARGS`` as a user of the installed example runs it: a fresh interpreter that finds the example only
+    through its entry point in ``site``."""
+    env = dict(os.environ, PYTHONPATH=str(site), MORE_PROGRESS="0", COLUMNS="200")
+    return subprocess.run([sys.executable, "-m", "more_framework.cli", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=900)
+
+
+def test_worked_example_trains_and_edits_through_its_entry_point(example_site, tmp_path, monkeypatch):
+    """The example package, installed, trains a tiny MLP base on a few Push-T demonstrations (`more train`) and
+    MoRE edits it for each side (`more apply`): the zoo holds verified entries, the edits change the weights and
+    not the inference cost."""
+    import json
+
+    import torch
+
+    from more_framework.data.demos import generate_demos
+    from more_framework.data.episodes import save_episodes
+    from more_framework.eval.latency import count_flops
+    from more_framework.zoo.store import ZooStore
+    from more_plugins.push_t.task import PushTTask
+
+    task = PushTTask()
+    eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
+    save_episodes(eps, tmp_path / "demos", task="push_t", modes=list(task.modes))
+    zoo = tmp_path / "zoo"
+    (tmp_path / "train.yaml").write_text(f"""\
+name: mlp_base
+zoo: {zoo}
+task: {{name: push_t, options: {{max_episode_steps: 24}}}}
+backbone: {{name: mlp_policy, config: {{hidden: 32, layers: 2}}}}
+dataset: {tmp_path / 'demos'}
+training: {{steps: 60, batch_size: 32, checkpoint_every: 30}}
+eval: {{seeds: 2}}
+publish: {{name: push_t/mlp-base}}
+state_dir: {tmp_path / 'train' / 'state'}
+output_dir: {tmp_path / 'train'}
+""")
+    r = _more(example_site, "train", str(tmp_path / "train.yaml"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    # the resolved recipe is printed with where each value comes from: the example names no EMA
+    assert re.search(r"warmup_steps +100 +\(backbone mlp_policy\)", r.stderr), r.stderr
+    assert re.search(r"ema_max_decay +0.9999 +\(framework default\)", r.stderr)
+    assert re.search(r"steps +60 +\(spec\)", r.stderr)
+    store = ZooStore(zoo)
+    base_entry = store.resolve("push_t/mlp-base@1")
+    store.verify(base_entry)
+    prov = base_entry.provenance
+    assert prov["kind"] == "base" and prov["backbone"] == "mlp_policy" and prov["training"]["steps"] == 60
+    assert prov["training"]["recipe_sources"]["ema_power"] == "framework default"
+    assert {(p["name"], p["distribution"]) for p in prov["code"]["plugins"]} >= {("mlp_policy", "more-mlp-policy")}
+
+    (tmp_path / "edit.yaml").write_text(f"""\
+name: mlp_edit
+zoo: {zoo}
+task: {{name: push_t, options: {{max_episode_steps: 24}}}}
+policy: {{backbone: mlp_policy, checkpoint: "zoo:push_t/mlp-base@1"}}
+features: {{name: mlp_chunk}}
+labeler: {{name: annotation}}
+data: {{source: demos, dataset: {tmp_path / 'demos'}, per_mode: {{left: 5, right: 5}}}}
+modes: [left, right]
+targets: [[left], [right]]
+classifier: {{max_epochs: 3, feature_draws: 1}}
+edit: {{gamma: 1.0, steps: 8, val_every: 4}}
+eval: {{seeds: 3, latency_repeats: 3, record_rerun: false}}
+publish: {{name: "push_t/mlp-{{method}}-{{target}}"}}
+output_dir: {tmp_path / 'run'}
+""")
+    r = _more(example_site, "apply", str(tmp_path / "edit.yaml"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"REPORT_JSON={tmp_path / 'run' / 'report.json'}" in r.stdout
+    rep = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert [t["label"] for t in rep["targets"]] == ["left", "right"]
+    for t in rep["targets"]:
+        assert t["base"]["n"] == t["edited"]["n"] == 3
+    assert rep["latency"]["architecture"]["same_network"] is True
+
+    monkeypatch.syspath_prepend(str(example_site))
+    backbone = Registry().create("backbone", "mlp_policy")
+    base = backbone.load(base_entry.path)
+    obs = {"state": torch.zeros(1, base.n_obs_steps, 5)}
+    for side in ("left", "right"):
+        entry = store.resolve(f"push_t/mlp-more-{side}")
+        store.verify(entry)
+        assert entry.provenance["parent"]["ref"] == "push_t/mlp-base@1"
+        assert entry.provenance["target"] == [side] and entry.provenance["backbone"] == "mlp_policy"
+        edited = backbone.load(entry.path)
+        assert edited.state_dict().keys() == base.state_dict().keys()
+        assert any(not torch.equal(a, b) for a, b in zip(edited.net.parameters(), base.net.parameters()))
+        assert torch.equal(edited.obs_mean, base.obs_mean)  # normalisation is the base's
+        assert count_flops(edited, obs) == count_flops(base, obs) > 0
+
+
+def test_docs_minimal_backbone_is_the_worked_example():
+    """docs/plugins.md shows the example package's files whole, as they are."""
+    doc = (ROOT / "docs" / "plugins.md").read_text()
+    shown = dict(re.findall(r"<!-- file: (\S+) -->\n```\w*\n(.*?)```\n<!-- /file -->", doc, re.S))
+    assert set(shown) == {f"examples/more-mlp-policy/{f}" for f in
+                          ("pyproject.toml", "more_mlp_policy/policy.py", "more_mlp_policy/plugin.py")}
+    for rel, text in shown.items():
+        assert text == (ROOT / rel).read_text(), f"docs/plugins.md shows another {rel}: paste the file again"
+    # every other file of the package is a docstring at most
+    others = [p for p in (EXAMPLE / "more_mlp_policy").glob("*.py") if p.name not in ("policy.py", "plugin.py")]
+    assert [p.name for p in others] == ["__init__.py"] and len(others[0].read_text().splitlines()) == 1

@@ -26,6 +26,7 @@ class MLPPolicyBackbone(Backbone):
                                          obs_keys=keys, **cfg))
 
     def save(self, policy, directory):
+        # `directory` is an empty staging folder the zoo renames into place; return the names written
         directory = Path(directory)
         (directory / "config.json").write_text(json.dumps(policy.config.to_dict()))
         save_file({k: v.contiguous() for k, v in policy.state_dict().items()}, str(directory / "model.safetensors"))
@@ -41,6 +42,8 @@ class MLPPolicyBackbone(Backbone):
         return policy.eval()
 
     def default_training(self):
+        # recipe keys (docs/spec.md); those left out (weight_decay, betas, ema_*) are the framework defaults, and
+        # `more train` prints where each value comes from
         return {"steps": 2000, "batch_size": 128, "lr": 1e-3, "warmup_steps": 100}
 
 
@@ -51,6 +54,7 @@ class MLPChunkFeatures(FeatureExtractor):
     supported_backbones = ("mlp_policy",)
 
     def features(self, policy, batch, generator=None):
+        # (B, F), differentiable into the editable parameters: the redirect gradient flows through here
         return torch.cat([policy._obs(batch["obs"]), policy.predict_normalized(batch["obs"]).flatten(1)], dim=-1)
 
 

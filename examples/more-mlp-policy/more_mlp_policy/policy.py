@@ -48,6 +48,7 @@ class MLPPolicy(Policy):
         self.register_buffer("act_mean", torch.zeros(c.action_dim))
         self.register_buffer("act_std", torch.ones(c.action_dim))
 
+    # the engine cuts training windows and runs the closed loop with these three
     n_obs_steps = property(lambda self: self.config.n_obs_steps)
     horizon = property(lambda self: self.config.horizon)
     n_action_steps = property(lambda self: self.config.n_action_steps)
@@ -61,20 +62,26 @@ class MLPPolicy(Policy):
 
     @torch.no_grad()
     def fit_normalizers(self, obs: dict, action: torch.Tensor) -> None:
+        # called once by `more train` with every training window; the statistics live in buffers, so they are saved
         x = torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1).reshape(-1, self.config.obs_dim)
-        self.obs_mean.copy_(x.mean(0)); self.obs_std.copy_(x.std(0).clamp_min(1e-3))
+        self.obs_mean.copy_(x.mean(0))
+        self.obs_std.copy_(x.std(0).clamp_min(1e-3))
         a = action.reshape(-1, self.config.action_dim)
-        self.act_mean.copy_(a.mean(0)); self.act_std.copy_(a.std(0).clamp_min(1e-3))
+        self.act_mean.copy_(a.mean(0))
+        self.act_std.copy_(a.std(0).clamp_min(1e-3))
 
     def bc_loss(self, batch: dict, generator=None) -> torch.Tensor:
+        # per sample, shape (B,): MoRE's retain term averages it, CPL weights it (no randomness to draw here)
         target = (batch["action"].float() - self.act_mean) / self.act_std
         return ((self.predict_normalized(batch["obs"]) - target) ** 2).mean(dim=(1, 2))
 
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict, generator=None) -> torch.Tensor:
+        # (B, n_action_steps, action_dim) in environment units, from the current step on; an edit never changes it
         a = self.predict_normalized(obs) * self.act_std + self.act_mean
         s = self.config.n_obs_steps - 1
         return a[:, s: s + self.config.n_action_steps]
 
     def editable_parameters(self):
+        # what an edit may change (here every weight); trainable_parameters() is the Policy default: all of them
         return list(self.net.parameters())
