@@ -292,9 +292,5 @@ def validate_model(data: dict, model: type[BaseModel], source: str = "<dict>"):
         raise SpecError(source, problems) from None
 
 
-def validate_spec(data: dict, source: str = "<dict>") -> EditSpec:
-    return validate_model(data, EditSpec, source)
-
-
 def spec_to_dict(spec: BaseModel) -> dict:
     return spec.model_dump(mode="json")

@@ -55,10 +55,6 @@ TABLE_RGBA = "0.45 0.62 0.45 1"
 SKIN_RGBA = "0.90 0.68 0.55 1"
 GRIPPER_RGBA = "0.25 0.35 0.80 1"
 
-#: colours as uint8 RGB, for tests and pictures
-HANDLE_RGB = (41, 23, 13)
-BLADE_RGB = (224, 230, 240)
-
 
 def _xyaxes_looking_at(pos, target, up=(0.0, 0.0, 1.0)) -> str:
     """The ``xyaxes`` attribute of a camera at ``pos`` looking at ``target`` (MuJoCo cameras look along -z)."""

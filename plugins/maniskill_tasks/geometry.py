@@ -61,16 +61,6 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def quat_yaw(q) -> float:
-    """The yaw (rotation about z) of a (w, x, y, z) quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
-def in_goal(cube_xy) -> bool:
-    return bool(np.linalg.norm(np.asarray(cube_xy, float)[:2] - GOAL_CENTER) < GOAL_RADIUS)
-
-
 def crossing_y(cube_xy: np.ndarray, x: float = 0.0) -> float | None:
     """The cube's y (linearly interpolated) where its trajectory first crosses the plane ``x`` going forward,
     or ``None`` when it never does."""

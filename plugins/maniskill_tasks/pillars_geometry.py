@@ -78,11 +78,6 @@ def sample_cube_pose(split: str, rng: np.random.Generator) -> np.ndarray:
     return perturbed_pose(CUBE_START, PERTURBATIONS, split, rng, "Push-Pillars")
 
 
-def crossed_finish(cube_xy) -> bool:
-    """Whether the cube's centre is at or beyond the finish line."""
-    return bool(np.asarray(cube_xy, float)[0] >= FINISH_X)
-
-
 def mode_of_crossing(y: float | None) -> str | None:
     """The route of a crossing of the pillar line at ``y`` (``None``: no crossing, or over a pillar)."""
     if y is None:

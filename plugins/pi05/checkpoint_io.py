@@ -58,7 +58,6 @@ LEGACY_ALIASES: list[tuple[str, str]] = [
 ]
 
 PALIGEMMA_LM_HEAD = "paligemma_with_expert.paligemma.lm_head.weight"
-EMBED_TOKENS = "paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight"
 #: keys of foreign checkpoints that π0.5's computation never reads
 UNUSED_KEYS = {
     PALIGEMMA_LM_HEAD,
