@@ -50,7 +50,7 @@ class _LineBar:
 
     def __init__(self, total: float, description: str, interval: float):
         self.total, self.description, self.interval = total, description, interval
-        self.completed = 0.0
+        self.completed = self._base = 0.0  # the rate counts from _base (a resumed training starts beyond 0)
         self.t0 = self._last = time.monotonic()
         self.printed = 0
 
@@ -60,11 +60,11 @@ class _LineBar:
         if self.total:
             done += f" ({100 * self.completed / self.total:.0f}%)"
         left = ""
-        if 0 < self.completed < self.total:
-            left = f", ~{_fmt_s(elapsed * (self.total - self.completed) / self.completed)} left"
+        if self._base < self.completed < self.total:
+            left = f", ~{_fmt_s(elapsed * (self.total - self.completed) / (self.completed - self._base))} left"
         console.print(f"{self.description}: {done}, {_fmt_s(elapsed)} elapsed{left}", markup=False,
                       highlight=False)
-        self._last, self.printed = now, self.printed + 1
+        self._last, self.printed, self._shown = now, self.printed + 1, (self.completed, self.description)
 
     def advance(self, n: float = 1) -> None:
         self.completed += n
@@ -75,12 +75,14 @@ class _LineBar:
     def update(self, **fields) -> None:
         if fields.get("description") is not None:
             self.description = fields["description"]
-        for k in ("total", "completed"):
-            if fields.get(k) is not None:
-                setattr(self, k, fields[k])
+        if fields.get("total") is not None:
+            self.total = fields["total"]
+        if fields.get("completed") is not None:  # a jump (resuming): not progress made in this run
+            self.completed = self._base = fields["completed"]
 
     def finish(self) -> None:
-        if self.printed:  # a bar that wrote nothing while it ran stays silent
+        # a bar that wrote nothing while it ran stays silent, and a last line that would repeat the one before
+        if self.printed and self._shown != (self.completed, self.description):
             self._line(time.monotonic())
 
 

@@ -136,7 +136,11 @@ def test_progress_lines_away_from_a_terminal(monkeypatch, capsys):
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith("train x: 1/4 (25%), 0:00 elapsed, ~0:00 left")
     assert err[1].startswith("train x loss 0.5: 4/4 (100%), 0:00 elapsed")
-    assert err[-1] == err[1] and len(err) == 3  # the last line when the bar finishes
+    assert len(err) == 2  # no last line that would repeat the one before
+    with progress_bar(total=2, description="train y") as bar:
+        bar.advance(2)
+        bar.update(description="train y loss 0.1")
+    assert capsys.readouterr().err.splitlines()[-1].startswith("train y loss 0.1: 2/2 (100%)")  # the last line
     # a bar that finishes within the interval writes nothing: no flood of short bars in a log
     monkeypatch.setenv("MORE_PROGRESS_INTERVAL", "30")
     with progress_bar(total=100, description="eval") as bar:
@@ -175,3 +179,25 @@ def test_training_writes_progress_lines_with_its_loss(monkeypatch, capsys):
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith("train tiny: 1/4 (25%)")
     assert re.match(r"train tiny loss \d\.\d{4}: 4/4 \(100%\), ", err[-1])
+
+
+def test_progress_lines_of_a_resumed_bar_count_the_rate_from_the_resume(monkeypatch, capsys):
+    from more_framework.progress import progress_bar
+
+    class Clock:  # a step takes 10 s
+        now = 0.0
+
+        @classmethod
+        def monotonic(cls):
+            return cls.now
+
+    monkeypatch.setattr("more_framework.progress.time", Clock)
+    monkeypatch.delenv("MORE_PROGRESS", raising=False)
+    monkeypatch.setenv("MORE_PROGRESS_INTERVAL", "5")
+    with progress_bar(total=1000, description="train") as bar:
+        bar.update(completed=900)
+        Clock.now = 10.0
+        bar.advance(1)
+    (line,) = capsys.readouterr().err.splitlines()
+    # the 900 steps of before are not this run's progress: 99 steps left at 10 s each
+    assert line == "train: 901/1000 (90%), 0:10 elapsed, ~16:30 left", line

@@ -194,7 +194,7 @@ def _train_loop(policy, windows, recipe: TrainRecipe, params, opt, sched, ema, g
     n = len(windows)
     t0, run_loss, run_n = time.time(), 0.0, 0
     with progress_bar(total=recipe.steps, description=description) as bar:
-        bar.advance(step)
+        bar.update(completed=step)  # resumed: the steps done before
         while step < recipe.steps:
             idx = torch.randint(0, n, (recipe.batch_size,), generator=gen)
             loss = policy.bc_loss(windows.batch(idx), generator=gen).mean()
