@@ -44,7 +44,8 @@ def write_markdown(report: dict, path: Path) -> Path:
         L += [r["description"], ""]
     L += [
         f"- task: `{r['task']}` (modes: {', '.join(r['modes'])})",
-        f"- base policy: `{r['base']['checkpoint']}` ({r['backbone']})",
+        f"- base policy: `{r['base']['checkpoint']}` ({r['backbone']}; digest `{str(r['base'].get('digest'))[:16]}`, "
+        "verified against its manifest before use, or computed when it has none: docs/reliability.md)",
         f"- editing data: {r['editing_data']['source']}, episodes {r['editing_data']['episodes']} "
         f"(train {r['editing_data']['train_episodes']}, held-out {r['editing_data']['val_episodes']})",
         f"- method: `{r['method']}` ({r['method_kind']}); labeler: `{r['labeler']}`; features: `{r['features']}`",
