@@ -67,7 +67,8 @@ def apply(
     overwrite: bool = typer.Option(False, "--overwrite", help="run even if output_dir holds an earlier run's "
                                    "report (moved to output_dir/superseded/; same as overwrite=true)"),
 ):
-    """Run a MoRE edit: classifier -> gated edit -> closed-loop evaluation -> zoo + report."""
+    """Run the spec's edit method (MoRE unless method.name says otherwise) on every target -> closed-loop
+    evaluation -> zoo + report."""
     from .engine import run_spec
     from .spec.loader import load_spec
 
@@ -82,7 +83,7 @@ def apply(
         s = load_spec(path, overrides)
         _check_record(record, overwrite_record)
         result = run_spec(s, source=str(path))
-        _write_record(result.report, "apply", record, overwrite_record)
+        _write_record(result.report.to_dict(), "apply", record, overwrite_record)
     except _errors() as e:
         _fail(e)
     _print_summary(result.report)
@@ -92,26 +93,29 @@ def apply(
     print(f"REPORT_JSON={result.report_json}")
 
 
-def _print_summary(report: dict) -> None:
-    t = Table(title=f"{report['name']}: SR / TCR (%, 95 % Wilson interval)")
-    for c in ("target S", "base SR", "base TCR", f"{report['method']} SR", f"{report['method']} TCR", "rollouts",
-              "zoo entry"):
+def _print_summary(report) -> None:
+    """The run's SR / TCR per target and its latency ratio, read through the report model."""
+    from .report.model import RunReport
+
+    r = report if isinstance(report, RunReport) else RunReport.model_validate(report)
+    t = Table(title=f"{r.name}: SR / TCR (%, 95 % Wilson interval)")
+    for c in ("target S", "base SR", "base TCR", f"{r.method} SR", f"{r.method} TCR", "rollouts", "zoo entry"):
         t.add_column(c)
 
-    def ci(row: dict, key: str) -> str:
+    def ci(row, key: str) -> str:
         lo, hi = row.get(f"{key}_ci95") or (float("nan"), float("nan"))
         return f"{row[key]:.1f} [{lo:.0f}, {hi:.0f}]"
 
-    for row in report["targets"]:
-        b, e = row["base"], row["edited"]
-        t.add_row(row["label"], ci(b, "sr"), ci(b, "tcr"), ci(e, "sr"), ci(e, "tcr"), f"{b['n']} / {e['n']}",
-                  row.get("zoo_entry") or "-")
+    for row in r.targets:
+        b, e = row.base, row.edited
+        t.add_row(row.label, ci(b, "sr"), ci(b, "tcr"), ci(e, "sr"), ci(e, "tcr"), f"{b.n} / {e.n}",
+                  row.zoo_entry or "-")
     console.print(t)
-    lat = report.get("latency")
+    lat = r.latency
     if lat:
-        cpu = f", CPU time {lat['cpu_ratio']:.3f}" if "cpu_ratio" in lat else ""
-        console.print(f"inference latency edited/base: {lat['ratio']:.3f}{cpu} "
-                      f"({lat['edited_ms']:.2f} ms vs {lat['base_ms']:.2f} ms)")
+        cpu = f", CPU time {lat.cpu_ratio:.3f}" if lat.cpu_ratio is not None else ""
+        console.print(f"inference latency edited/base: {lat.ratio:.3f}{cpu} "
+                      f"({lat.edited_ms:.2f} ms vs {lat.base_ms:.2f} ms)")
 
 
 @app.command()
@@ -121,7 +125,8 @@ def compare(
     methods: str = typer.Option("more,cpl,dynaguide", help="comma-separated method plugins"),
     publish: bool = typer.Option(False, help="publish edited policies to the zoo"),
     option: list[str] | None = typer.Option(None, "--option", "-o",
-                                            help="METHOD.KEY=VALUE method option, repeatable (YAML values)"),
+                                            help="METHOD.KEY=VALUE method option, repeatable (YAML values; checked by "
+                                                 "the method's options model, docs/spec.md)"),
     record: str | None = typer.Option(None, "--record", help="also write the run's record to "
                                       "results/records/NAME.json (the results tables read these)"),
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
@@ -144,19 +149,18 @@ def compare(
         _check_record(record, overwrite_record)
         rep = compare_methods(s, [m.strip() for m in methods.split(",") if m.strip()], source=spec,
                               method_options=opts, publish=publish)
-        _write_record(rep, "compare", record, overwrite_record)
+        _write_record(rep.to_dict(), "compare", record, overwrite_record)
     except _errors() as e:
         _fail(e)
-    t = Table(title=f"{rep['name']}: method comparison")
+    t = Table(title=f"{rep.name}: method comparison")
     for c in ("method", "kind", "SR avg/max", "TCR avg/max", "latency vs base", "edit s/target"):
         t.add_column(c)
-    for r in rep["rows"]:
-        t.add_row(r["method"], r["kind"], f"{r['sr']['avg']:.1f} / {r['sr']['max']:.1f}",
-                  f"{r['tcr']['avg']:.1f} / {r['tcr']['max']:.1f}",
-                  "-" if r["latency_ratio"] is None else f"{r['latency_ratio']:.2f}x", f"{r['edit_s_per_target']:.0f}")
+    for r in rep.rows:
+        t.add_row(r.method, r.kind, f"{r.sr.avg:.1f} / {r.sr.max:.1f}", f"{r.tcr.avg:.1f} / {r.tcr.max:.1f}",
+                  "-" if r.latency_ratio is None else f"{r.latency_ratio:.2f}x", f"{r.edit_s_per_target:.0f}")
     console.print(t)
-    print(f"COMPARE_MD={rep['paths']['markdown']}")
-    print(f"COMPARE_JSON={rep['paths']['json']}")
+    print(f"COMPARE_MD={rep.paths['markdown']}")
+    print(f"COMPARE_JSON={rep.paths['json']}")
 
 
 @app.command()
@@ -269,10 +273,10 @@ def spec_validate(
 
 @spec_app.command("schema")
 def spec_schema():
-    """Print the JSON schema of edit specs."""
-    from .spec.schema import EditSpec
+    """Print the JSON schema of edit specs (the core and every installed method's sections)."""
+    from .spec.schema import edit_spec_model
 
-    print(json.dumps(EditSpec.model_json_schema(), indent=2))
+    print(json.dumps(edit_spec_model().model_json_schema(), indent=2))
 
 
 def _zoo(root: str | None):

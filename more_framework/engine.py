@@ -1,5 +1,7 @@
 """The engine: spec -> resolved plugins -> labeled editing data -> method (MoRE by default) per target -> closed-loop
-eval -> zoo + report. Each stage lives in its own module; this file only wires them, in one direction.
+eval -> zoo + report. Each stage lives in its own module; this file only wires them, in one direction. It knows no
+method in particular: a method's settings and its part of the report come from the method
+(``EditMethod.settings``, ``EditMethod.report_section``), and the report is a :class:`~.report.model.RunReport`.
 
 A run claims its output directory before any work: it checks it (:func:`more_framework.resolve.check_outputs`:
 writable, no earlier run's report or spec there unless ``overwrite``), takes an exclusive ``flock`` on
@@ -32,7 +34,22 @@ from .plugin_api.contract import check_contract
 from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
 from .report.frames import image_keys, save_frames
-from .report.markdown import write_markdown
+from .report.markdown import failure_markdown, write_markdown
+from .report.model import (
+    AvgMax,
+    BaseRef,
+    CompletedTarget,
+    EditedRates,
+    EvalInfo,
+    Failure,
+    Latency,
+    Rates,
+    RunReport,
+    SeedResult,
+    Summary,
+    SummaryRow,
+    TargetRow,
+)
 from .report.plots import plot_rollouts
 from .report.rerun_log import record_rollouts
 from .resolve import (
@@ -48,13 +65,13 @@ from .resolve import (
     resolve_spec,
 )
 from .spec.loader import SpecError, spec_to_dict
-from .spec.schema import EditSpec, target_label
+from .spec.schema import EditSpec, method_sections, target_label
 from .zoo.provenance import code_fingerprint, environment_info
 
 
 @dataclass
 class RunResult:
-    report: dict
+    report: RunReport
     report_json: Path
     report_md: Path
     output_dir: Path
@@ -70,7 +87,8 @@ class Prepared:
     seeds: list[int]
     base_eps: list
     base_modes: list
-    base_rows: dict
+    #: the base policy's rates per target (every training seed's rollouts pooled)
+    base_rows: dict[tuple, Rates]
     spec_dict: dict
     out: Path
     timing: dict = field(default_factory=dict)
@@ -89,10 +107,13 @@ class Prepared:
 
 @dataclass
 class MethodRun:
+    """One method's results over every target: the report's rows, summary and latency, and the first training
+    seed's episodes (for the pictures)."""
+
     name: str
     kind: str
-    targets: list[dict]
-    summary: dict
+    targets: list[TargetRow]
+    summary: Summary
     edited_eps: dict
     latency: dict | None
     prepare_info: dict
@@ -123,18 +144,9 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
                       f"{data.summary['val_windows']} held-out windows")
         seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
-        # the base policy is evaluated once per training seed (that seed also drives the edited policies'
-        # sampling noise), and its rows pool those rollouts
         t = time.time()
-        all_eps, all_modes = [], []
-        for ts in spec.eval.training_seeds:
-            eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
-                                 description=f"eval: base policy (sampling seed {ts})")
-            all_eps += eps
-            all_modes += [r.task.geometry_mode(e) for e in eps]
+        base_eps, base_modes, base_rows = evaluate_base(r, spec, base, seeds)
         timing["eval_base_s"] = time.time() - t
-        base_eps, base_modes = all_eps[: len(seeds)], all_modes[: len(seeds)]
-        base_rows = {t_: rollout_summary([e.success for e in all_eps], all_modes, t_) for t_ in spec.target_sets()}
     except BaseException as err:
         write_failure_report(out, spec, r, err, "loading the base policy and editing data, evaluating the base",
                              code=code, started=started, spec_dict=spec_dict, timing=timing)
@@ -142,6 +154,20 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         raise
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
                     environment_info(), started, lock)
+
+
+def evaluate_base(r: Resolved, spec: EditSpec, base, seeds: list[int]) -> tuple[list, list, dict[tuple, Rates]]:
+    """The base policy on the held-out seeds, once per training seed (that seed also drives the edited policies'
+    sampling noise): the first seed's episodes and modes (for the pictures) and, per target, the rates of all
+    those rollouts pooled."""
+    all_eps, all_modes = [], []
+    for ts in spec.eval.training_seeds:
+        eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
+                             description=f"eval: base policy (sampling seed {ts})")
+        all_eps += eps
+        all_modes += [r.task.geometry_mode(e) for e in eps]
+    rows = {t_: Rates(**rollout_summary([e.success for e in all_eps], all_modes, t_)) for t_ in spec.target_sets()}
+    return all_eps[: len(seeds)], all_modes[: len(seeds)], rows
 
 
 def claim_output_dir(spec: EditSpec, source: str = "<spec>") -> tuple[Path, IO]:
@@ -205,21 +231,12 @@ def write_failure_report(out: Path, spec: EditSpec, r: Resolved, err: BaseExcept
                          method: EditMethod | None = None) -> Path:
     """``report.json``/``report.md`` of a run that failed: what it had done (each evaluated target, published
     entries) and the error under ``failed``. Never raises: the original error is what the caller re-raises."""
-    done = list(done or [])
-    method = method or r.method
-    report = {
-        "name": spec.name, "description": spec.description, "task": r.task.name, "modes": list(spec.modes),
-        "backbone": r.backbone.name, "method": method.name, "method_kind": method.kind,
-        "base": {"checkpoint": r.base_ref, "digest": r.base_digest},
-        "failed": {"stage": stage, "error": f"{type(err).__name__}: {err}"},
-        "completed": done, "published": [d["zoo_entry"] for d in done if d.get("zoo_entry")],
-        "timing": timing or {}, "code": code, "environment": environment_info(), "started": started,
-        "loaded": loaded_checkpoints(r), "spec": spec_dict,
-    }
     jpath = out / "report.json"
     try:
-        write_atomic(jpath, json.dumps(report, indent=2, default=str))
-        write_atomic(out / "report.md", _failure_markdown(report))
+        report = failure_report(spec, r, err, stage, code=code, started=started, spec_dict=spec_dict, done=done,
+                                timing=timing, method=method)
+        write_atomic(jpath, report.to_json())
+        write_atomic(out / "report.md", failure_markdown(report))
         console.print(f"[bold red]run failed[/bold red] during {stage}; the report of the work done: {jpath}",
                       highlight=False)
     except Exception as e:  # the failure report must not hide the failure
@@ -227,19 +244,20 @@ def write_failure_report(out: Path, spec: EditSpec, r: Resolved, err: BaseExcept
     return jpath
 
 
-def _failure_markdown(rep: dict) -> str:
-    L = [f"# MoRE run `{rep['name']}`: FAILED", "", f"The run failed during {rep['failed']['stage']}:", "",
-         f"    {rep['failed']['error']}", "", f"- base policy: `{rep['base']['checkpoint']}` ({rep['backbone']})",
-         f"- method: `{rep['method']}`", "", "## Completed before the failure", ""]
-    if rep["completed"]:
-        L += ["| target S | training seed | edited SR | edited TCR | rollouts | zoo entry |", "|---|---|---|---|---|---|"]
-        for d in rep["completed"]:
-            e = d["edited"]
-            L.append(f"| {d['label']} | {d['training_seed']} | {e['sr']:.1f} | {e['tcr']:.1f} | {e['n']} | "
-                     f"{d.get('zoo_entry') or '-'} |")
-    else:
-        L.append("No target was edited and evaluated.")
-    return "\n".join(L + [""])
+def failure_report(spec: EditSpec, r: Resolved, err: BaseException, stage: str, *, code: dict, started: str,
+                   spec_dict: dict, done: list | None = None, timing: dict | None = None,
+                   method: EditMethod | None = None) -> RunReport:
+    """The report of a failed run: the error, and each target evaluated (and entry published) before it."""
+    done = [d if isinstance(d, CompletedTarget) else CompletedTarget.model_validate(d) for d in done or []]
+    method = method or r.method
+    return RunReport(
+        name=spec.name, description=spec.description, task=r.task.name, modes=list(spec.modes),
+        backbone=r.backbone.name, method=method.name, method_kind=method.kind,
+        base=BaseRef(checkpoint=r.base_ref, digest=r.base_digest),
+        failed=Failure(stage=stage, error=f"{type(err).__name__}: {err}"),
+        completed=done, published=[d.zoo_entry for d in done if d.zoo_entry],
+        timing=timing or {}, code=code, environment=environment_info(), started=started,
+        loaded=loaded_checkpoints(r), spec=spec_dict)
 
 
 def loaded_checkpoints(r: Resolved) -> dict:
@@ -326,61 +344,86 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True, done: list
     evaluated target is appended to ``done`` as it completes (with its zoo entry once published), so that a
     failure later in the run can still report it."""
     done = [] if done is None else done
-    r, spec = p.resolved, p.resolved.spec
-    ctx = MethodContext(r, p.base, p.data, p.spec_dict)
+    spec = p.resolved.spec
+    ctx = MethodContext(p.resolved, p.base, p.data, p.spec_dict)
     targets = spec.target_sets()
-    per_target = {t_: [] for t_ in targets}
+    per_target: dict[tuple, list[SeedResult]] = {t_: [] for t_ in targets}
     edited_eps, prepare_info, published = {}, {}, {}
     edit_times, eval_times, latency = [], [], None
     for ts in spec.eval.training_seeds:
-        t = time.time()
-        info = method.prepare(ctx, ts) or {}
-        prepare_info[str(ts)] = {**info, "wall_s": time.time() - t}
-        if "classifier" in info:
-            console.print(f"classifier (seed {ts}): held-out accuracy {100 * info['classifier']['val_accuracy']:.1f}%")
+        prepare_info[str(ts)] = _prepare_seed(method, ctx, ts)
         for target in targets:
-            out = method.apply(ctx, target, ts)
+            out, eps, modes, summ, eval_s = _edit_and_evaluate(p, method, ctx, target, ts)
             edit_times.append(out.wall_s)
-            t = time.time()
-            eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=ts,
-                                 description=f"eval: {method.name} -> {target_label(target)} (seed {ts})")
-            eval_times.append(time.time() - t)
-            modes = [r.task.geometry_mode(e) for e in eps]
-            summ = rollout_summary([e.success for e in eps], modes, target)
-            summ.update(training_seed=ts, edit={"wall_s": out.wall_s, **out.info})
+            eval_times.append(eval_s)
             per_target[target].append(summ)
-            record = {"target": list(target), "label": target_label(target), "training_seed": ts, "edited": summ,
-                      "zoo_entry": None}
+            record = CompletedTarget(target=list(target), label=target_label(target), training_seed=ts, edited=summ,
+                                     zoo_entry=None)
             done.append(record)
-            console.print(f"  {method.name} -> {target_label(target)} (seed {ts}): SR {summ['sr']:.1f}  "
-                          f"TCR {summ['tcr']:.1f}  modes {summ['modes']}")
-            if ts == spec.eval.training_seeds[0]:
-                edited_eps[target] = (eps, modes)
-                if latency is None:
-                    latency = _latency(p.base, out.policy, p.data, spec.eval.latency_repeats)
-                if publish and spec.publish.enabled and method.kind == "edited":
-                    published[target] = publish_policy(p, method, out.policy, target, {
-                        "sr": summ["sr"], "tcr": summ["tcr"], "n": summ["n"],
-                        "base_sr": p.base_rows[target]["sr"], "base_tcr": p.base_rows[target]["tcr"],
-                        "eval_seeds": [p.seeds[0], p.seeds[-1]]}, ts)
-                    record["zoo_entry"] = published[target]
-    rows = []
-    for target in targets:
-        runs = per_target[target]
-        n = sum(x["n"] for x in runs)
-        edited = {**pooled_rates(sum(x["completed_in_target"] for x in runs), sum(x["completed"] for x in runs), n),
-                  "sr_std_over_seeds": seed_std(runs, "sr"), "tcr_std_over_seeds": seed_std(runs, "tcr"),
-                  "per_seed": runs}
-        rows.append({"target": list(target), "label": target_label(target), "base": p.base_rows[target],
-                     "edited": edited, "zoo_entry": published.get(target)})
-    summary = {k: {"sr": avg_max([t[k]["sr"] for t in rows]), "tcr": avg_max([t[k]["tcr"] for t in rows]),
-                   # every target's rollouts together, with 95 % Wilson intervals
-                   "pooled": pooled_rates(sum(t[k]["completed_in_target"] for t in rows),
-                                          sum(t[k]["completed"] for t in rows), sum(t[k]["n"] for t in rows))}
-               for k in ("base", "edited")}
+            if ts != spec.eval.training_seeds[0]:
+                continue
+            edited_eps[target] = (eps, modes)
+            if latency is None:
+                latency = _latency(p.base, out.policy, p.data, spec.eval.latency_repeats)
+            if publish and spec.publish.enabled and method.kind == "edited":
+                published[target] = record.zoo_entry = publish_policy(
+                    p, method, out.policy, target, _publish_metrics(p, target, summ), ts)
+    rows = [_pool_target(p, target, per_target[target], published.get(target)) for target in targets]
     timing = {"edit_s": float(np.sum(edit_times)), "edit_s_per_target": float(np.mean(edit_times)),
               "eval_s": float(np.sum(eval_times))}
-    return MethodRun(method.name, method.kind, rows, summary, edited_eps, latency, prepare_info, timing)
+    return MethodRun(method.name, method.kind, rows, summarise(rows), edited_eps, latency, prepare_info, timing)
+
+
+def _prepare_seed(method: EditMethod, ctx: MethodContext, seed: int) -> dict:
+    """The method's target-independent work for one training seed, with its wall time."""
+    t = time.time()
+    info = method.prepare(ctx, seed) or {}
+    return {**info, "wall_s": time.time() - t}
+
+
+def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, target: tuple[str, ...], seed: int):
+    """The method's policy for ``target`` and its closed-loop evaluation on the held-out seeds: the method's
+    output, the episodes, their modes, the rates (with the method's info) and the evaluation's wall time."""
+    r, spec = p.resolved, p.resolved.spec
+    out = method.apply(ctx, target, seed)
+    t = time.time()
+    eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=seed,
+                         description=f"eval: {method.name} -> {target_label(target)} (seed {seed})")
+    eval_s = time.time() - t
+    modes = [r.task.geometry_mode(e) for e in eps]
+    summ = SeedResult(**rollout_summary([e.success for e in eps], modes, target), training_seed=seed,
+                      edit={"wall_s": out.wall_s, **out.info})
+    console.print(f"  {method.name} -> {target_label(target)} (seed {seed}): SR {summ.sr:.1f}  "
+                  f"TCR {summ.tcr:.1f}  modes {summ.modes}")
+    return out, eps, modes, summ, eval_s
+
+
+def _publish_metrics(p: Prepared, target: tuple[str, ...], summ: SeedResult) -> dict:
+    """The metrics a published entry's provenance carries: its evaluation beside the base policy's."""
+    base = p.base_rows[target]
+    return {"sr": summ.sr, "tcr": summ.tcr, "n": summ.n, "base_sr": base.sr, "base_tcr": base.tcr,
+            "eval_seeds": [p.seeds[0], p.seeds[-1]]}
+
+
+def _pool_target(p: Prepared, target: tuple[str, ...], runs: list[SeedResult], zoo_entry: str | None) -> TargetRow:
+    """A target's row: the base policy's rates and the edited policy's over every training seed, pooled."""
+    n = sum(x.n for x in runs)
+    pooled = pooled_rates(sum(x.completed_in_target for x in runs), sum(x.completed for x in runs), n)
+    edited = EditedRates(**pooled, sr_std_over_seeds=seed_std([x.to_dict() for x in runs], "sr"),
+                         tcr_std_over_seeds=seed_std([x.to_dict() for x in runs], "tcr"), per_seed=runs)
+    return TargetRow(target=list(target), label=target_label(target), base=p.base_rows[target], edited=edited,
+                     zoo_entry=zoo_entry)
+
+
+def summarise(rows: list[TargetRow]) -> Summary:
+    """Avg / Max over the targets and, with 95 % Wilson intervals, every target's rollouts pooled."""
+    def row(side: str) -> SummaryRow:
+        rates = [getattr(t, side) for t in rows]
+        return SummaryRow(sr=AvgMax(**avg_max([x.sr for x in rates])), tcr=AvgMax(**avg_max([x.tcr for x in rates])),
+                          pooled=Rates(**pooled_rates(sum(x.completed_in_target for x in rates),
+                                                      sum(x.completed for x in rates), sum(x.n for x in rates))))
+
+    return Summary(base=row("base"), edited=row("edited"))
 
 
 def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> RunResult:
@@ -394,7 +437,9 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
     try:
         mr = run_method(p, p.resolved.method, done=done)
         stage = "the report (plots, frames, recording)"
-        return _report(p, mr, t_start)
+        artifacts = write_artifacts(p, mr)
+        report = build_report(p, p.resolved.method, mr, artifacts, time.time() - t_start)
+        return write_report(p.out, report)
     except BaseException as err:
         write_failure_report(p.out, spec, p.resolved, err, stage, code=p.code, started=p.started,
                              spec_dict=p.spec_dict, done=done, timing={**p.timing, "total_s": time.time() - t_start})
@@ -403,64 +448,88 @@ def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None =
         p.release()
 
 
-def _report(p: Prepared, mr: MethodRun, t_start: float) -> RunResult:
-    """The run's artifacts and its report.json/report.md (each written atomically)."""
-    r, spec = p.resolved, p.resolved.spec
-    method = r.method
-    out = p.out
-    artifacts: dict = {}
-    targets = spec.target_sets()
-    panels = [("original policy", p.base_eps, p.base_modes)]
-    panels += [(f"{method.name} -> {target_label(t_)}", *mr.edited_eps[t_]) for t_ in targets]
-    artifacts["plot"] = str(plot_rollouts(r.task, panels, list(spec.modes), out / "rollouts.png",
-                                          title=f"{spec.name}: rollouts coloured by geometry mode"))
-    frame_rows = [("original", p.base_eps[0], p.base_modes[0])]
-    frame_rows += [(f"{method.name} -> {target_label(t_)}", mr.edited_eps[t_][0][0], mr.edited_eps[t_][1][0])
-                   for t_ in targets]
-    frames = save_frames(frame_rows, out / "frames.png")
+def write_artifacts(p: Prepared, mr: MethodRun) -> dict:
+    """The run's pictures and recording (rollouts plot, camera frames, rerun recording); their paths."""
+    artifacts = {"plot": str(_plot(p, mr))}
+    frames = _frames(p, mr)
     if frames:
         artifacts["frames"] = {"camera frames, first evaluation seed": str(frames)}
-    if spec.eval.record_rerun:
-        groups = {"base": (p.base_eps, p.base_modes)}
-        groups.update({f"{method.name}/{target_label(t_)}": mr.edited_eps[t_] for t_ in targets})
-        cams = {f"{g}/camera_first_seed/{k}": list(eps[0].observations[k])
-                for g, (eps, _) in groups.items() for k in image_keys(eps[0])}
-        artifacts["rerun"] = str(record_rollouts(r.task, groups, list(spec.modes), out / "rollouts.rrd",
-                                                 frames=cams))
-    timing = {**p.timing, **mr.timing, "total_s": time.time() - t_start}
-    report = {
-        "name": spec.name,
-        "description": spec.description,
-        "task": r.task.name,
-        "modes": list(spec.modes),
-        "backbone": r.backbone.name,
-        "features": r.extractor.name,
-        "labeler": r.labeler.name,
-        "method": method.name,
-        "method_kind": method.kind,
-        "base": {"checkpoint": r.base_ref, "digest": r.base_digest},
-        "editing_data": p.data.summary,
-        "settings": {"edit": spec.edit.model_dump(), "classifier": spec.classifier.model_dump(),
-                     "method": spec.method.model_dump()},
-        "eval": {"seeds": spec.eval.seeds, "seed_start": spec.eval.seed_start,
-                 "training_seeds": list(spec.eval.training_seeds), "split": spec.eval.split},
-        "targets": mr.targets,
-        "summary": mr.summary,
-        "prepare": mr.prepare_info,
-        "latency": mr.latency,
-        "timing": timing,
-        "artifacts": artifacts,
-        "code": p.code,
-        "environment": p.environment,
-        "started": p.started,
-        "loaded": loaded_checkpoints(r),
-        "spec": p.spec_dict,
-        "failed": None,
-    }
+    if p.resolved.spec.eval.record_rerun:
+        artifacts["rerun"] = str(_recording(p, mr))
+    return artifacts
+
+
+def _plot(p: Prepared, mr: MethodRun) -> Path:
+    spec = p.resolved.spec
+    panels = [("original policy", p.base_eps, p.base_modes)]
+    panels += [(f"{mr.name} -> {target_label(t_)}", *mr.edited_eps[t_]) for t_ in spec.target_sets()]
+    return plot_rollouts(p.resolved.task, panels, list(spec.modes), p.out / "rollouts.png",
+                         title=f"{spec.name}: rollouts coloured by geometry mode")
+
+
+def _frames(p: Prepared, mr: MethodRun) -> Path | None:
+    rows = [("original", p.base_eps[0], p.base_modes[0])]
+    rows += [(f"{mr.name} -> {target_label(t_)}", mr.edited_eps[t_][0][0], mr.edited_eps[t_][1][0])
+             for t_ in p.resolved.spec.target_sets()]
+    return save_frames(rows, p.out / "frames.png")
+
+
+def _recording(p: Prepared, mr: MethodRun) -> Path:
+    spec = p.resolved.spec
+    groups = {"base": (p.base_eps, p.base_modes)}
+    groups.update({f"{mr.name}/{target_label(t_)}": mr.edited_eps[t_] for t_ in spec.target_sets()})
+    cams = {f"{g}/camera_first_seed/{k}": list(eps[0].observations[k])
+            for g, (eps, _) in groups.items() for k in image_keys(eps[0])}
+    return record_rollouts(p.resolved.task, groups, list(spec.modes), p.out / "rollouts.rrd", frames=cams)
+
+
+def report_settings(spec: EditSpec) -> dict:
+    """The report's ``settings``: every method section of the spec, dumped, and ``method`` (name, options)."""
+    return {**{k: v.model_dump() for k, v in method_sections(spec).items()}, "method": spec.method.model_dump()}
+
+
+def build_report(p: Prepared, method: EditMethod, mr: MethodRun, artifacts: dict, total_s: float) -> RunReport:
+    """The run's report, the method's settings and its own section included."""
+    r, spec = p.resolved, p.resolved.spec
+    report = RunReport(
+        name=spec.name, description=spec.description, task=r.task.name, modes=list(spec.modes),
+        backbone=r.backbone.name, features=r.extractor.name, labeler=r.labeler.name, method=method.name,
+        method_kind=method.kind, base=BaseRef(checkpoint=r.base_ref, digest=r.base_digest),
+        editing_data=p.data.summary, settings=report_settings(spec),
+        eval=EvalInfo(seeds=spec.eval.seeds, seed_start=spec.eval.seed_start,
+                      training_seeds=list(spec.eval.training_seeds), split=spec.eval.split),
+        targets=mr.targets, summary=mr.summary, prepare=mr.prepare_info,
+        latency=Latency(**mr.latency) if mr.latency is not None else None,
+        timing={**p.timing, **mr.timing, "total_s": total_s}, artifacts=artifacts, code=p.code,
+        environment=p.environment, started=p.started, loaded=loaded_checkpoints(r), spec=p.spec_dict, failed=None,
+        method_settings=method_settings(method, spec))
+    report.method_section = method_section(method, report)
+    return report
+
+
+def method_settings(method: EditMethod, spec: EditSpec) -> dict:
+    """What the method says it runs with (``EditMethod.settings``); a failing hook is recorded, not raised."""
+    try:
+        return dict(method.settings(spec))
+    except Exception as e:  # a method's report hook must not lose the run's report
+        return {"error": f"{type(e).__name__}: {e}"}
+
+
+def method_section(method: EditMethod, report: RunReport) -> list[str]:
+    """The method's own part of report.md; a method whose hook fails gets the default, with the reason."""
+    try:
+        return [str(line) for line in method.report_section(report)]
+    except Exception as e:
+        return [f"Method `{method.name}` ({method.kind}); its report section could not be written "
+                f"({type(e).__name__}: {e}).", ""]
+
+
+def write_report(out: Path, report: RunReport) -> RunResult:
+    """``report.md`` and ``report.json`` in ``out`` (each written atomically; the artifacts name both)."""
     jpath, mpath = out / "report.json", out / "report.md"
-    artifacts.update(json=str(jpath), markdown=str(mpath))
+    report.artifacts = {**(report.artifacts or {}), "json": str(jpath), "markdown": str(mpath)}
     tmp_md = out / ".report.md.tmp"
     write_markdown(report, tmp_md)
     os.replace(tmp_md, mpath)
-    write_atomic(jpath, json.dumps(report, indent=2, default=float))
+    write_atomic(jpath, report.to_json())
     return RunResult(report, jpath, mpath, out)

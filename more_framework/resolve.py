@@ -21,7 +21,7 @@ from typing import NamedTuple
 from .plugin_api.interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Policy, Task
 from .plugin_api.manager import PluginError, Registry, default_registry
 from .progress import console
-from .spec.loader import SpecError
+from .spec.loader import SpecError, validate_model
 from .spec.schema import EditSpec, target_label
 from .zoo.store import (
     MANIFEST,
@@ -264,8 +264,18 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
 
 
 def create_method(registry: Registry, backbone: str, name: str, options: dict, source: str = "<spec>",
-                  field: str = "method.name") -> EditMethod:
-    """An edit-method plugin, refused if it does not work with ``backbone``."""
+                  field: str = "method.name", options_field: str = "method.options") -> EditMethod:
+    """An edit-method plugin, refused if it does not work with ``backbone``. A method with an ``options_model``
+    has its options validated by it first (a SpecError naming ``options_field.KEY``, the value and what is
+    allowed); the options given are passed on as validated."""
+    try:
+        info = registry.get("method", name)
+    except PluginError as e:
+        raise SpecError(source, [f"{field}: {e}"]) from None
+    model = getattr(info.cls, "options_model", None)
+    if model is not None:
+        valid = validate_model(dict(options or {}), model, source, prefix=options_field)
+        options = valid.model_dump(include=set(valid.model_fields_set))
     method = _plugin(registry, "method", name, options, field, source)
     if method.supported_backbones and backbone not in method.supported_backbones:
         raise SpecError(source, [f"{field}: method {name!r} does not support backbone {backbone!r} "

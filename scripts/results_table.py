@@ -17,6 +17,7 @@ from doc_blocks import replace_in_text
 from record_tables import code_cell, minutes, rate, report
 
 from more_framework.eval.metrics import wilson_interval
+from more_framework.report.model import CompareReport, Latency, RunReport
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -159,19 +160,24 @@ class Cells:
         return tuple(sum(v[i] for v in self.per.values()) for i in range(3))
 
 
-def _counts(d: dict) -> tuple[int, int, int]:
+def _counts(d) -> tuple[int, int, int]:
     return int(d["completed_in_target"]), int(d["completed"]), int(d["n"])
 
 
-def _latency_of(lat: dict | None) -> str:
-    if not lat or lat.get("ratio") is None:
+def _latency_of(lat: Latency | None) -> str:
+    if not lat or lat.ratio is None:
         return ""
-    arch = lat.get("architecture") or {}
-    fl = lat.get("flops") or {}
+    arch = lat.architecture or {}
+    fl = lat.flops or {}
     same = arch.get("same_network")
     tag = " (same network and FLOPs)" if same else (" (FLOPs x{:.2f})".format(fl["edited"] / fl["base"])
                                                    if "base" in fl and fl.get("base") else "")
-    return f"{lat['ratio']:.2f}{tag}"
+    return f"{lat.ratio:.2f}{tag}"
+
+
+def run_report(rep: dict) -> RunReport:
+    """An apply record's report, read through the report model."""
+    return RunReport.model_validate(rep)
 
 
 def cells(row: Row) -> Cells | None:
@@ -183,18 +189,18 @@ def cells(row: Row) -> Cells | None:
     if row.kind == "train":
         per = {label: _counts(m) for r in reps for label, m in r["metrics"]["targets"].items()}
         return Cells(per, reps, "", sum(r.get("wall_s", 0.0) for r in reps))
-    r = reps[0]
     if row.kind.startswith("compare:"):
-        method = row.kind.split(":", 1)[1]
-        x = next((x for x in r["rows"] if x["method"] == method), None)
+        c = CompareReport.model_validate(reps[0])
+        x = c.row(row.kind.split(":", 1)[1])
         if x is None:
             return None
-        lat = f"{x['latency_ratio']:.2f}" if x.get("latency_ratio") else ""
-        return Cells({k: _counts(v) for k, v in x["per_target"].items()}, reps, lat, r.get("wall_s"))
+        lat = f"{x.latency_ratio:.2f}" if x.latency_ratio else ""
+        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s)
+    r = run_report(reps[0])
     kind = "base" if row.kind == "base" else "edited"
-    per = {t["label"]: _counts(t[kind]) for t in r["targets"]}
-    lat = "1.00" if kind == "base" else _latency_of(r.get("latency"))
-    return Cells(per, reps, lat, (r.get("timing") or {}).get("total_s"))
+    per = {t.label: _counts(getattr(t, kind)) for t in r.targets}
+    lat = "1.00" if kind == "base" else _latency_of(r.latency)
+    return Cells(per, reps, lat, r.timing.get("total_s"))
 
 
 def _avg_max(values: list[float]) -> str:
@@ -300,9 +306,10 @@ def multi_table(rows) -> str:
         bsr, _, _, btcr, _, _ = _summary(b)
         esr, etcr, epsr, _, _, _ = _summary(e)
         per = ", ".join(f"{k} {100 * v[0] / v[2]:.1f}/{100 * v[1] / v[2]:.1f}" for k, v in e.per.items())
-        seeds = len(r["targets"][0]["edited"].get("per_seed", [])) or "?"
+        rr = run_report(r)
+        seeds = len(rr.targets[0].edited.per_seed) or "?"
         lines.append(f"| {row.name} | {len(e.per)} | {bsr} | {btcr} | {esr} | {epsr} | {etcr} | {seeds} x "
-                     f"{r['eval']['seeds']} | {per} | {code_cell(r, notes, row.name)} | {minutes(e.wall_s)} "
+                     f"{rr.eval.seeds} | {per} | {code_cell(r, notes, row.name)} | {minutes(e.wall_s)} "
                      f"| {p[0]} | {p[1]} |")
     notes = list(dict.fromkeys(notes))
     return "\n".join(lines + ([""] + notes if notes else []) + _commands(rows))
@@ -378,20 +385,20 @@ def readme_block() -> str:
     if r is None:
         return (f"The result of this command has no committed record yet (`{README_CMD} --record {README_RECORD}` "
                 "makes it).")
-    t = r["targets"][0]
-    b, e = t["base"], t["edited"]
+    rr = run_report(r)
+    t = rr.targets[0]
+    b, e = t.base, t.edited
     notes: list[str] = []
     code = code_cell(r, notes, "this run")
-    lat = r.get("latency") or {}
-    same = (lat.get("architecture") or {}).get("same_network")
+    same = ((rr.latency.architecture if rr.latency else None) or {}).get("same_network")
     cost = ("at the base policy's inference cost (the same network, the same FLOPs per action chunk)" if same
             else "(the edited network differs from the base's: see the report)")
     text = (f"The result, from the committed record `results/records/{README_RECORD}.json` (commit {code}, "
-            f"{b['n']} new knife positions, {minutes((r.get('timing') or {}).get('total_s'))} on "
-            f"{r['environment'].get('cpus', '?')} CPU cores): {t['label'].replace('_', '-')} in "
-            f"{rate(b['completed_in_target'], b['n'])} % of the original policy's rollouts and "
-            f"{rate(e['completed_in_target'], e['n'])} % of the edited policy's, task completion "
-            f"{rate(b['completed'], b['n'])} % -> {rate(e['completed'], e['n'])} % (95 % Wilson intervals), {cost}.")
+            f"{b.n} new knife positions, {minutes(rr.timing.get('total_s'))} on "
+            f"{rr.environment.get('cpus', '?')} CPU cores): {t.label.replace('_', '-')} in "
+            f"{rate(b.completed_in_target, b.n)} % of the original policy's rollouts and "
+            f"{rate(e.completed_in_target, e.n)} % of the edited policy's, task completion "
+            f"{rate(b.completed, b.n)} % -> {rate(e.completed, e.n)} % (95 % Wilson intervals), {cost}.")
     return text + ("\n\n" + "\n".join(notes) if notes else "")
 
 

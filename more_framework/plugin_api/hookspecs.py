@@ -62,4 +62,6 @@ def more_register_methods() -> list[type]:
 
     A method takes the resolved task, the base policy and the labeled editing data and returns, per desired set
     S, either an *edited* policy (new weights, the base policy's inference path) or a *steered* policy (a
-    wrapper that changes inference). ``more`` (MoRE) is the default; the baselines register the same way."""
+    wrapper that changes inference). ``more`` (MoRE) is the default; the baselines register the same way. A method
+    may declare the model of its options (``options_model``) and the spec sections it owns (``spec_sections``), and
+    contribute its part of the report (``settings``, ``report_section``); docs/plugins.md."""

@@ -3,18 +3,20 @@ these; the engine only ever talks to a plugin through them.
 
 Every plugin class has a ``name`` (what specs refer to) and is constructed with the ``options`` mapping from the
 spec (``Task(**options)``, ``Labeler(**options)``, ...), so a plugin's options are its constructor's keyword
-arguments and are validated by it.
+arguments and are validated by it. An edit method may also declare a pydantic model of its options
+(:attr:`EditMethod.options_model`), which validates them first with the spec's one-screen errors.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from pydantic import BaseModel
 from torch import nn
 
 from ..data.episodes import Episode
@@ -141,7 +143,14 @@ class EditMethod(ABC):
     """A way of changing a policy's behaviour mode from labeled editing data.
 
     The engine calls :meth:`prepare` once per training seed (target-independent work: MoRE's classifier,
-    DynaGuide's dynamics model) and then :meth:`apply` once per desired set S."""
+    DynaGuide's dynamics model) and then :meth:`apply` once per desired set S.
+
+    A method declares what it can be told: :attr:`options_model` (its ``method.options``, and ``more compare -o
+    NAME.KEY=VALUE``) and :attr:`spec_sections` (top-level sections of the spec it owns, e.g. MoRE's ``edit`` and
+    ``classifier``). Both are validated like the rest of the spec, with the same one-screen errors. It contributes
+    its part of the report through :meth:`settings` and :meth:`report_section`. All four are optional: a method
+    written before they existed (options checked by its constructor alone, no sections, the default report
+    section) works unchanged."""
 
     name: ClassVar[str]
     #: ``"edited"``: weights change, inference path unchanged; ``"steered"``: inference itself changes
@@ -151,6 +160,24 @@ class EditMethod(ABC):
     publish_kind: ClassVar[str] = "edited"
     #: backbones it works with; empty means any backbone
     supported_backbones: ClassVar[tuple[str, ...]] = ()
+    #: the pydantic model of its options (``method.options`` in a spec, ``-o NAME.KEY=VALUE`` for ``more
+    #: compare``): one field per keyword argument of the constructor, with the method's defaults. The options are
+    #: validated with it before the method is constructed (a bad one is a spec error naming the field, the value and
+    #: what is allowed); only the options given are passed on. ``None``: the constructor's signature is the check.
+    options_model: ClassVar[type[BaseModel] | None] = None
+    #: top-level spec sections the method owns, ``{section: pydantic model}`` (the model's defaults are the
+    #: method's). Every spec is validated with the sections of every installed method, so a spec that configures
+    #: one method still loads when another is run (``more compare``); a section name no installed method owns is an
+    #: unknown key. The method reads its sections through :meth:`MethodContext.section`.
+    spec_sections: ClassVar[Mapping[str, type[BaseModel]]] = {}
+
+    def __init__(self, **options):
+        """With an :attr:`options_model`, the validated options are ``self.options`` (a method may instead take
+        its options as keyword arguments of its own ``__init__``)."""
+        if self.options_model is not None:
+            self.options = self.options_model(**options)
+        elif options:
+            raise TypeError(f"{type(self).__name__} takes no options (got {', '.join(sorted(options))})")
 
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
         """Target-independent work for one training seed; returns information for the report."""
@@ -159,6 +186,25 @@ class EditMethod(ABC):
     @abstractmethod
     def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
         """The policy for desired set ``target``."""
+
+    def settings(self, spec) -> dict:
+        """What the method runs with, for the report (``method_settings``): by default its options (the
+        validated ``self.options``, if it has an options model) and every spec section it owns."""
+        out = {}
+        opts = getattr(self, "options", None)
+        if isinstance(opts, BaseModel):
+            out.update(opts.model_dump())
+        for section in self.spec_sections:
+            value = getattr(spec, section, None)
+            if isinstance(value, BaseModel):
+                out[section] = value.model_dump()
+        return out
+
+    def report_section(self, report) -> list[str]:
+        """Markdown lines of the method's own part of ``report.md`` (a heading, its settings, its per-seed
+        diagnostics), given the run's report (:class:`more_framework.report.model.RunReport`); the engine prints
+        them after the latency section. The default names the method."""
+        return [f"Method `{report.method}` ({report.method_kind}).", ""]
 
 
 class MethodContext:
@@ -173,6 +219,17 @@ class MethodContext:
         self.base = base
         self.data = data
         self.spec_dict = spec_dict
+
+    def section(self, name: str, model: type[BaseModel] | None = None):
+        """The spec's section ``name`` as validated by the model of the method that owns it. A spec built without
+        it (a plain :class:`~more_framework.spec.schema.EditSpec`) gives ``model()``, the owner's defaults, when a
+        model is passed; otherwise a LookupError."""
+        value = getattr(self.spec, name, None)
+        if value is not None:
+            return value
+        if model is not None:
+            return model()
+        raise LookupError(f"the spec has no section {name!r}; no installed method owns one of that name")
 
 
 class MethodOutput:

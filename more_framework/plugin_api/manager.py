@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -131,7 +132,18 @@ class Registry:
             return f"{cls.__name__} has no 'name'"
         if name in found and found[name].cls is not cls:
             return f"two {kind} plugins are called {name!r}: {found[name].provider} and {provider}"
+        if kind == "method":
+            return method_declaration_problem(cls, found)
         return None
+
+    def spec_sections(self) -> dict[str, tuple[str, type]]:
+        """Every spec section an installed method owns: ``{section: (method name, pydantic model)}``, in the order
+        of the methods' names, each method's sections in the order it declares them."""
+        out: dict[str, tuple[str, type]] = {}
+        for name, info in sorted(self._by_kind["method"].items()):
+            for section, model in dict(info.cls.spec_sections).items():
+                out.setdefault(section, (name, model))
+        return out
 
     def names(self, kind: str) -> list[str]:
         return sorted(self._by_kind[kind])
@@ -158,6 +170,40 @@ class Registry:
             return info.cls(**(options or {}))
         except TypeError as e:
             raise PluginError(f"bad options for {kind} plugin {name!r} ({info.provider}): {e}") from None
+
+
+def method_declaration_problem(cls: type, found: dict) -> str | None:
+    """Why an edit method's declarations cannot be used (None if they can): an ``options_model`` that is not a
+    pydantic model, ``spec_sections`` that are not ``{name: pydantic model}``, a section named like a field of the
+    spec itself, or one another method already owns with another model."""
+    from pydantic import BaseModel
+
+    from ..spec.schema import EditSpec
+
+    def is_model(m) -> bool:
+        return isinstance(m, type) and issubclass(m, BaseModel)
+
+    opts = getattr(cls, "options_model", None)
+    if opts is not None and not is_model(opts):
+        return f"{cls.__name__}.options_model is {opts!r}, not a pydantic model class"
+    sections = getattr(cls, "spec_sections", {}) or {}
+    if not isinstance(sections, Mapping):
+        return f"{cls.__name__}.spec_sections must map section names to pydantic models, got {type(sections).__name__}"
+    for section, model in sections.items():
+        if not (isinstance(section, str) and section.isidentifier()):
+            return f"{cls.__name__}.spec_sections: {section!r} is not a section name (an identifier)"
+        if not is_model(model):
+            return f"{cls.__name__}.spec_sections[{section!r}] is {model!r}, not a pydantic model class"
+        if section in EditSpec.model_fields:
+            return f"{cls.__name__}.spec_sections: {section!r} is a field of the spec itself"
+        for other in found.values():
+            if other.cls is cls:
+                continue
+            theirs = dict(getattr(other.cls, "spec_sections", {}) or {}).get(section)
+            if theirs is not None and theirs is not model:
+                return (f"{cls.__name__}.spec_sections: section {section!r} is already owned by method "
+                        f"{other.name!r} ({other.provider}) with another model")
+    return None
 
 
 @lru_cache(maxsize=1)

@@ -24,7 +24,7 @@ import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ValidationError
 
-from .schema import EditSpec
+from .schema import EditSpec, edit_spec_model
 
 
 class SpecError(ValueError):
@@ -230,7 +230,8 @@ def _format_error(err: dict, model: type[BaseModel]) -> str:
     if kind == "extra_forbidden":
         parent = _model_at(model, loc[:-1])
         allowed = sorted(parent.model_fields) if parent else []
-        hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else ""
+        hint = f"; allowed keys here: {', '.join(allowed)}" if allowed else "; no keys are allowed here" if parent \
+            else ""
         return f"{path}: unknown key{hint}"
     if kind == "missing":
         return f"{path}: required field is missing"
@@ -275,18 +276,26 @@ def load_yaml_model(path: str | Path, model: type[BaseModel], overrides: list[st
     return validate_model(data, model, source)
 
 
-def load_spec(path: str | Path, overrides: list[str] | None = None) -> EditSpec:
-    """Load and validate an edit spec."""
-    return load_yaml_model(path, EditSpec, overrides)
+def load_spec(path: str | Path, overrides: list[str] | None = None, registry=None) -> EditSpec:
+    """Load and validate an edit spec: the core fields and the sections of every installed method
+    (:func:`~more_framework.spec.schema.edit_spec_model`)."""
+    return load_yaml_model(path, edit_spec_model(registry), overrides)
 
 
-def validate_model(data: dict, model: type[BaseModel], source: str = "<dict>"):
+def validate_model(data: dict, model: type[BaseModel], source: str = "<dict>", prefix: str = ""):
+    """``data`` validated as ``model``; SpecError with one line per problem (``prefix``: the path of ``data`` in
+    the spec, e.g. ``method.options``, put before each field). The core :class:`EditSpec` stands for the spec of
+    the installed methods (:func:`edit_spec_model`), so that its method sections are known."""
+    if model is EditSpec:
+        model = edit_spec_model()
     try:
         return model.model_validate(data)
     except ValidationError as e:
         problems = []
         for err in e.errors():
             line = _format_error(err, model)
+            if prefix:
+                line = prefix + ("." + line if not line.startswith("(top level)") else line[len("(top level)"):])
             if line not in problems:
                 problems.append(line)
         raise SpecError(source, problems) from None

@@ -1,15 +1,21 @@
-"""The edit spec: pydantic models of the YAML file that declares one MoRE run.
+"""The edit spec: pydantic models of the YAML file that declares one edit run.
 
-Every section is described field by field in ``docs/spec.md``; the models here are the source of truth
-(``more spec schema`` prints their JSON schema).
+The core (:class:`EditSpec`) is what every run has: task, policy, features, labeler, method, data, targets,
+evaluation, publishing, output. A method's own settings are sections it declares (``EditMethod.spec_sections``;
+MoRE's ``edit`` and ``classifier``); :func:`edit_spec_model` adds the sections of the installed methods to the core,
+and specs are validated with that model (:func:`more_framework.spec.loader.load_spec`). Every section is described
+field by field in ``docs/spec.md``; the models here and the methods' own are the source of truth (``more spec
+schema`` prints the JSON schema of the whole).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from functools import lru_cache
 from itertools import combinations
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_serializer
 
 
 class _Strict(BaseModel):
@@ -60,41 +66,6 @@ class RolloutData(_Strict):
     split: str = "eval"
     only_successful: bool = True
     val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share of episodes (per mode)")
-
-
-class ClassifierSection(_Strict):
-    """The temporary mode classifier g_phi (paper appendix: 3 blocks of 256, AdamW, batch 256, lr 3e-4)."""
-
-    hidden: int = Field(default=256, ge=1)
-    blocks: int = Field(default=3, ge=1)
-    lr: float = Field(default=3e-4, gt=0)
-    weight_decay: float = Field(default=1e-2, ge=0)
-    batch_size: int = Field(default=256, ge=1)
-    max_epochs: int = Field(default=60, ge=1)
-    patience: int = Field(default=8, ge=1, description="epochs without held-out improvement before stopping")
-    feature_draws: int = Field(default=4, ge=1, description="cached (diffusion step, noise) draws per window")
-
-
-class EditSection(_Strict):
-    """The gated edit: retain on desired-mode samples + gamma x subset redirect on gated undesired ones."""
-
-    gamma: float = Field(default=0.005, ge=0)
-    tau: float = Field(default=0.5, gt=0, le=1, description="redirect only if q(source mode) < tau")
-    steps: int = Field(default=300, ge=1, le=5000)
-    lr: float = Field(default=1e-4, gt=0)
-    weight_decay: float = Field(default=0.0, ge=0)
-    batch_size: int = Field(default=128, ge=1, description="per loss term")
-    val_every: int = Field(default=25, ge=1)
-    ema: float | None = Field(default=None, gt=0, lt=1, description="EMA decay of the edited weights "
-                              "(checkpoints are the EMA weights); none by default")
-    retain: bool = Field(default=True, description="ablation switch: the retain term")
-    redirect: bool = Field(default=True, description="ablation switch: the redirect term")
-
-    @model_validator(mode="after")
-    def _some_loss(self):
-        if not (self.retain or self.redirect):
-            raise ValueError("at least one of edit.retain and edit.redirect must be true")
-        return self
 
 
 class EvalSection(_Strict):
@@ -187,13 +158,12 @@ class EditSpec(_Strict):
     policy: PolicySection
     features: PluginRef
     labeler: PluginRef
-    method: PluginRef = Field(default_factory=lambda: PluginRef(name="more"),
-                              description="edit method plugin; MoRE by default")
+    method: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_METHOD),
+                              description="edit method plugin and its options; MoRE by default")
     data: DemoData | RolloutData = Field(discriminator="source")
     targets: list[list[str] | str] | TargetCombos = Field(
         description="desired sets S: [[left], [right]], shorthand [left, right], or {size: k}")
-    classifier: ClassifierSection = Field(default_factory=ClassifierSection)
-    edit: EditSection = Field(default_factory=EditSection)
+    # the installed methods' sections (MoRE: classifier, edit) come here: see edit_spec_model
     eval: EvalSection = Field(default_factory=EvalSection)
     publish: PublishSection = Field(default_factory=PublishSection)
     output_dir: str = Field(default="runs/{name}", description="report, plot, recording; {name} is filled in")
@@ -247,6 +217,48 @@ class EditSpec(_Strict):
     def target_sets(self) -> list[tuple[str, ...]]:
         """The desired sets, each in the order of ``modes``."""
         return _expand_targets(self.targets, self.modes)
+
+    @model_serializer(mode="wrap")
+    def _sections_after_targets(self, handler):
+        """Dump the methods' sections where they are written in a spec: after ``targets``, before ``eval``."""
+        out = handler(self)
+        if not isinstance(out, dict):
+            return out
+        core = list(EditSpec.model_fields)
+        cut = core.index("targets") + 1
+        order = core[:cut] + [k for k in out if k not in EditSpec.model_fields] + core[cut:]
+        return {k: out[k] for k in order if k in out}
+
+
+#: the edit method a spec runs when it names none
+DEFAULT_METHOD = "more"
+
+
+def method_sections(spec: BaseModel) -> dict[str, BaseModel]:
+    """The sections of ``spec`` that belong to methods (not to the core :class:`EditSpec`), by name."""
+    return {k: getattr(spec, k) for k in type(spec).model_fields if k not in EditSpec.model_fields}
+
+
+def edit_spec_model(registry=None) -> type[EditSpec]:
+    """The model specs are validated with: the core :class:`EditSpec` plus every spec section an installed method
+    owns (``EditMethod.spec_sections``), each defaulting to its owner's defaults."""
+    if registry is None:
+        from ..plugin_api.manager import default_registry
+
+        registry = default_registry()
+    return spec_model_with(tuple((name, owner, model) for name, (owner, model) in registry.spec_sections().items()))
+
+
+@lru_cache(maxsize=32)
+def spec_model_with(sections: tuple[tuple[str, str, type[BaseModel]], ...]) -> type[EditSpec]:
+    """:class:`EditSpec` with the given ``(section, owning method, model)`` sections (one class per set)."""
+    if not sections:
+        return EditSpec
+    fields: Mapping[str, Any] = {
+        name: (model, Field(default_factory=model, description=f"owned by method {owner!r}"
+                            + (f": {model.__doc__.strip().splitlines()[0]}" if model.__doc__ else "")))
+        for name, owner, model in sections}
+    return create_model("EditSpec", __base__=EditSpec, __module__=__name__, **fields)
 
 
 def _expand_targets(targets, modes: list[str]) -> list[tuple[str, ...]]:

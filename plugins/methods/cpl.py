@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import copy
 import time
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
 
 from more_framework.data.windows import Windows
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
@@ -70,20 +72,74 @@ def sample_segments(w: Windows, n: int, length: int, gen: torch.Generator) -> to
     return out
 
 
+#: CPL's own step budget and learning rate, used when neither its options nor ``budget_from`` give them (MoRE's
+#: edit defaults, so that a comparison spends the same budget on both)
+DEFAULT_STEPS = 300
+DEFAULT_LR = 1e-4
+
+
+class CPLOptions(BaseModel):
+    """The ``cpl`` method's options (``method.options`` / ``more compare -o cpl.KEY=VALUE``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    steps: int | None = Field(default=None, ge=1, description="gradient steps; default: the budget_from section's "
+                              f"steps, else {DEFAULT_STEPS}")
+    lr: float | None = Field(default=None, gt=0, description="AdamW learning rate; default: the budget_from "
+                             f"section's lr, else {DEFAULT_LR}")
+    budget_from: Literal["edit"] | None = Field(
+        default="edit", description="the spec section whose steps and lr CPL takes when its own are not given: "
+        "'edit' (MoRE's edit section, so that a comparison gives both methods one budget) or null (CPL's own "
+        f"defaults, {DEFAULT_STEPS} steps at {DEFAULT_LR})")
+    pairs: int = Field(default=16, ge=1, description="preference pairs per step")
+    segment_length: int = Field(default=8, ge=1, description="consecutive windows per segment")
+    alpha: float = Field(default=0.1, description="temperature of the segment score alpha * sum log pi")
+    bias: float = Field(default=0.5, gt=0, le=1, description="conservative bias lambda on the dispreferred score")
+    bc_coeff: float = Field(default=25.0, ge=0, description="weight of the BC term on the preferred segments")
+    weight_decay: float = Field(default=0.0, ge=0)
+    val_every: int = Field(default=25, ge=1, description="held-out CPL loss every N steps; the best is kept")
+    val_pairs: int = Field(default=64, ge=1, description="held-out preference pairs")
+
+
 class CPLMethod(EditMethod):
     """Contrastive Preference Learning on desired-vs-undesired segments (Diffusion-DPO likelihood surrogate)."""
 
     name = "cpl"
     kind = "edited"
+    options_model = CPLOptions
 
-    def __init__(self, steps: int | None = None, lr: float | None = None, pairs: int = 16, segment_length: int = 8,
-                 alpha: float = 0.1, bias: float = 0.5, bc_coeff: float = 25.0, weight_decay: float = 0.0,
-                 val_every: int = 25, val_pairs: int = 64):
-        if not 0 < bias <= 1:
-            raise ValueError(f"bias (lambda) must be in (0, 1], got {bias}")
-        self.steps, self.lr, self.pairs, self.segment_length = steps, lr, pairs, segment_length
-        self.alpha, self.bias, self.bc_coeff, self.weight_decay = alpha, bias, bc_coeff, weight_decay
-        self.val_every, self.val_pairs = val_every, val_pairs
+    def __init__(self, **options):
+        super().__init__(**options)
+        o = self.options
+        self.steps, self.lr, self.pairs, self.segment_length = o.steps, o.lr, o.pairs, o.segment_length
+        self.alpha, self.bias, self.bc_coeff, self.weight_decay = o.alpha, o.bias, o.bc_coeff, o.weight_decay
+        self.val_every, self.val_pairs = o.val_every, o.val_pairs
+
+    def budget(self, spec) -> tuple[int, float]:
+        """Steps and learning rate: the options', else the ``budget_from`` section's, else CPL's defaults."""
+        src = getattr(spec, self.options.budget_from, None) if self.options.budget_from else None
+        steps = self.steps or getattr(src, "steps", None) or DEFAULT_STEPS
+        lr = self.lr or getattr(src, "lr", None) or DEFAULT_LR
+        return steps, lr
+
+    def settings(self, spec) -> dict:
+        steps, lr = self.budget(spec)
+        return {**self.options.model_dump(), "steps": steps, "lr": lr}
+
+    def report_section(self, report) -> list[str]:
+        """CPL's settings and, per training seed and target, the checkpoint kept (best held-out CPL loss)."""
+        s = report.method_settings or {}
+        L = ["## CPL", ""]
+        if s:
+            L += [f"Steps {s.get('steps')}, lr {s.get('lr')}, alpha {s.get('alpha')}, lambda {s.get('bias')}, "
+                  f"BC weight {s.get('bc_coeff')}, {s.get('pairs')} pairs of {s.get('segment_length')} windows per "
+                  "step.", ""]
+        L += ["| training seed | target | best step | held-out loss | edit wall s |", "|---|---|---|---|---|"]
+        for t in report.targets:
+            for ps in t.edited.per_seed:
+                L.append(f"| {ps.training_seed} | {t.label} | {ps.edit.get('best_step')} | "
+                         f"{ps.edit.get('best_val_loss', float('nan')):.4f} | {ps.edit.get('wall_s', 0.0):.0f} |")
+        return L + [""]
 
     def _loss(self, policy, ref, pos: dict, neg: dict, gen: torch.Generator, n: int):
         """CPL loss of ``n`` pairs; each pair's two segments share their diffusion steps and noise."""
@@ -101,8 +157,7 @@ class CPLMethod(EditMethod):
         return loss, acc
 
     def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
-        steps = self.steps or ctx.spec.edit.steps
-        lr = self.lr or ctx.spec.edit.lr
+        steps, lr = self.budget(ctx.spec)
         des_tr, und_tr = ctx.data.split_by_target(target, "train")
         des_va, und_va = ctx.data.split_by_target(target, "val")
         if not len(des_tr) or not len(und_tr):

@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import time
 
+from pydantic import BaseModel, ConfigDict, Field
+
 from more_framework.data.episodes import load_episodes
 from more_framework.data.windows import make_windows
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
@@ -20,15 +22,41 @@ from more_framework.resolve import find_path
 from more_framework.training.trainer import TrainRecipe, train_policy
 
 
+class FilteredRetrainOptions(BaseModel):
+    """The ``filtered_retrain`` method's options (``method.options`` / ``-o filtered_retrain.KEY=VALUE``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dataset: str | None = Field(default=None, min_length=1, description="demonstrations to filter; default: the "
+                                "base policy's training dataset (its zoo provenance)")
+    steps: int | None = Field(default=None, ge=1, description="training steps; default: the base policy's recipe")
+    labeler: str | None = Field(default=None, min_length=1, description="labeler plugin; default: the base "
+                                "policy's training labeler")
+
+
 class FilteredRetrainMethod(EditMethod):
     """Train from scratch on the desired-mode demonstrations with the base policy's recipe (reference)."""
 
     name = "filtered_retrain"
     kind = "edited"
     publish_kind = "filtered_retrain"
+    options_model = FilteredRetrainOptions
 
-    def __init__(self, dataset: str | None = None, steps: int | None = None, labeler: str | None = None):
-        self.dataset, self.steps, self.labeler = dataset, steps, labeler
+    def __init__(self, **options):
+        super().__init__(**options)
+        self.dataset, self.steps, self.labeler = self.options.dataset, self.options.steps, self.options.labeler
+
+    def report_section(self, report) -> list[str]:
+        """Per training seed and target: the demonstrations kept, the training steps and the final loss."""
+        L = ["## Filtered retrain", "", "| training seed | target | demonstrations | steps | final loss | train s |",
+             "|---|---|---|---|---|---|"]
+        for t in report.targets:
+            for ps in t.edited.per_seed:
+                e = ps.edit
+                loss = e.get("final_loss")
+                L.append(f"| {ps.training_seed} | {t.label} | {e.get('demonstrations')} | {e.get('steps')} | "
+                         f"{'-' if loss is None else f'{loss:.4f}'} | {e.get('wall_s', 0.0):.0f} |")
+        return L + [""]
 
     def _recipe(self, ctx: MethodContext) -> tuple[dict, dict, str, str]:
         entry = ctx.resolved.base_entry

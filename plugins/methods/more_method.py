@@ -1,9 +1,16 @@
-"""The ``more`` method: MoRE, the paper's method (classifier -> gated edit; the classifier is discarded)."""
+"""The ``more`` method: MoRE, the paper's method (classifier -> gated edit; the classifier is discarded).
+
+Its settings are the spec sections it owns, ``classifier`` and ``edit`` (:mod:`.more_spec`); it takes no
+``method.options``.
+"""
 
 from __future__ import annotations
 
 from more_framework.method.more import edit_policy, fit_mode_classifier
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
+from more_framework.progress import console
+
+from .more_spec import ClassifierSection, EditSection, MoREOptions
 
 
 class MoREMethod(EditMethod):
@@ -11,18 +18,44 @@ class MoREMethod(EditMethod):
 
     name = "more"
     kind = "edited"
+    options_model = MoREOptions
+    spec_sections = {"classifier": ClassifierSection, "edit": EditSection}
 
-    def __init__(self):
+    def __init__(self, **options):
+        super().__init__(**options)
         self._classifiers: dict[int, object] = {}
 
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
-        clf = fit_mode_classifier(ctx.extractor, ctx.base, ctx.data, ctx.spec.classifier, seed=seed)
+        cfg = ctx.section("classifier", ClassifierSection)
+        clf = fit_mode_classifier(ctx.extractor, ctx.base, ctx.data, cfg, seed=seed)
         self._classifiers[seed] = clf
+        console.print(f"classifier (seed {seed}): held-out accuracy {100 * clf.val_accuracy:.1f}%")
         return {"classifier": {"val_accuracy": clf.val_accuracy, "val_loss": clf.val_loss,
                                "train_accuracy": clf.train_accuracy, "best_epoch": clf.best_epoch}}
 
     def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
         clf = self._classifiers[seed]
-        res = edit_policy(ctx.base, ctx.extractor, clf.classifier, ctx.data, target, ctx.spec.edit, seed=seed)
+        cfg = ctx.section("edit", EditSection)
+        res = edit_policy(ctx.base, ctx.extractor, clf.classifier, ctx.data, target, cfg, seed=seed)
         return MethodOutput(res.policy, {"best_step": res.best_step, "best_val_loss": res.best_val_loss,
                                          "history": res.history}, res.wall_s)
+
+    def settings(self, spec) -> dict:
+        return {name: (getattr(spec, name, None) or model()).model_dump()
+                for name, model in self.spec_sections.items()}
+
+    def report_section(self, report) -> list[str]:
+        """The edit's settings, and per training seed and target the classifier's held-out accuracy, the edit
+        checkpoint kept (best held-out editing loss) and the edit's wall time."""
+        e = report.settings.get("edit") or EditSection().model_dump()
+        L = ["## Classifier and edit", "",
+             f"Edit: gamma={e['gamma']}, tau={e['tau']}, steps={e['steps']}, lr={e['lr']}, retain={e['retain']}, "
+             f"redirect={e['redirect']}.", "",
+             "| training seed | classifier held-out acc | target | best edit step | held-out loss | edit wall s |",
+             "|---|---|---|---|---|---|"]
+        for t in report.targets:
+            for ps in t.edited.per_seed:
+                c = report.prepare[str(ps.training_seed)]["classifier"]
+                L.append(f"| {ps.training_seed} | {100 * c['val_accuracy']:.1f}% | {t.label} | "
+                         f"{ps.edit['best_step']} | {ps.edit['best_val_loss']:.4f} | {ps.edit['wall_s']:.0f} |")
+        return L + [""]

@@ -19,6 +19,7 @@ import copy
 import time
 
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
 from more_framework.progress import progress_bar
@@ -37,6 +38,24 @@ def _in_batches(fn, obs: dict, batch: int = 256) -> torch.Tensor:
     return torch.cat([fn({k: v[i:i + batch] for k, v in obs.items()}) for i in range(0, n, batch)])
 
 
+class DynaGuideOptions(BaseModel):
+    """The ``dynaguide`` method's options (``method.options`` / ``more compare -o dynaguide.KEY=VALUE``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    train_steps: int = Field(default=3000, ge=1, description="gradient steps of the dynamics model")
+    lr: float = Field(default=1e-3, gt=0, description="its AdamW learning rate")
+    batch_size: int = Field(default=256, ge=1)
+    hidden: int = Field(default=256, ge=1, description="width of the dynamics model")
+    layers: int = Field(default=3, ge=1, description="its hidden layers")
+    clean_fraction: float = Field(default=0.2, ge=0, le=1, description="share of clean (not noised) action inputs")
+    alpha: float = Field(default=1.0, gt=0, description="temperature of the guidance metric")
+    scale: float = Field(default=1.0, ge=0, description="guidance strength")
+    iterations: int = Field(default=4, ge=1, description="guided updates per denoising step")
+    max_examples: int | None = Field(default=None, ge=1, description="at most this many desired and undesired "
+                                     "episodes' final states (all if omitted)")
+
+
 class DynaGuideMethod(EditMethod):
     """Inference-time guidance of the backbone's sampler by a learned final-state dynamics model (steered, not
     edited)."""
@@ -44,14 +63,32 @@ class DynaGuideMethod(EditMethod):
     name = "dynaguide"
     kind = "steered"
     supported_backbones = tuple(GUIDANCE)
+    options_model = DynaGuideOptions
 
-    def __init__(self, train_steps: int = 3000, lr: float = 1e-3, batch_size: int = 256, hidden: int = 256,
-                 layers: int = 3, clean_fraction: float = 0.2, alpha: float = 1.0, scale: float = 1.0,
-                 iterations: int = 4, max_examples: int | None = None):
-        self.train_steps, self.lr, self.batch_size = train_steps, lr, batch_size
-        self.hidden, self.layers, self.clean_fraction = hidden, layers, clean_fraction
-        self.alpha, self.scale, self.iterations, self.max_examples = alpha, scale, iterations, max_examples
+    def __init__(self, **options):
+        super().__init__(**options)
+        o = self.options
+        self.train_steps, self.lr, self.batch_size = o.train_steps, o.lr, o.batch_size
+        self.hidden, self.layers, self.clean_fraction = o.hidden, o.layers, o.clean_fraction
+        self.alpha, self.scale, self.iterations, self.max_examples = o.alpha, o.scale, o.iterations, o.max_examples
         self._models: dict[int, DynamicsModel] = {}
+
+    def report_section(self, report) -> list[str]:
+        """The dynamics model's held-out error per training seed and the examples each target was steered by."""
+        o = report.method_settings or {}
+        L = ["## DynaGuide", ""]
+        if o:
+            L += [f"Dynamics model: {o.get('train_steps')} steps, {o.get('layers')} x {o.get('hidden')}; guidance "
+                  f"scale {o.get('scale')}, alpha {o.get('alpha')}, {o.get('iterations')} iterations per denoising "
+                  "step.", ""]
+        L += ["| training seed | dynamics held-out MSE | target | desired examples | undesired examples |",
+              "|---|---|---|---|---|"]
+        for t in report.targets:
+            for ps in t.edited.per_seed:
+                mse = report.prepare.get(str(ps.training_seed), {}).get("dynamics_val_mse", float("nan"))
+                L.append(f"| {ps.training_seed} | {mse:.4g} | {t.label} | {ps.edit.get('positives')} | "
+                         f"{ps.edit.get('negatives')} |")
+        return L + [""]
 
     # ------------------------------------------------------------------------------------------- dynamics
     @staticmethod

@@ -1,0 +1,52 @@
+"""The spec sections of the ``more`` method (MoRE): ``classifier`` and ``edit``, with the paper's defaults.
+
+They are MoRE's own: the method declares them (``MoREMethod.spec_sections``) and the spec loader validates a
+spec's ``classifier:`` and ``edit:`` with these models. ``docs/spec.md`` describes them field by field.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ClassifierSection(_Strict):
+    """The temporary mode classifier g_phi (paper appendix: 3 blocks of 256, AdamW, batch 256, lr 3e-4)."""
+
+    hidden: int = Field(default=256, ge=1)
+    blocks: int = Field(default=3, ge=1)
+    lr: float = Field(default=3e-4, gt=0)
+    weight_decay: float = Field(default=1e-2, ge=0)
+    batch_size: int = Field(default=256, ge=1)
+    max_epochs: int = Field(default=60, ge=1)
+    patience: int = Field(default=8, ge=1, description="epochs without held-out improvement before stopping")
+    feature_draws: int = Field(default=4, ge=1, description="cached (diffusion step, noise) draws per window")
+
+
+class EditSection(_Strict):
+    """The gated edit: retain on desired-mode samples + gamma x subset redirect on gated undesired ones."""
+
+    gamma: float = Field(default=0.005, ge=0)
+    tau: float = Field(default=0.5, gt=0, le=1, description="redirect only if q(source mode) < tau")
+    steps: int = Field(default=300, ge=1, le=5000)
+    lr: float = Field(default=1e-4, gt=0)
+    weight_decay: float = Field(default=0.0, ge=0)
+    batch_size: int = Field(default=128, ge=1, description="per loss term")
+    val_every: int = Field(default=25, ge=1)
+    ema: float | None = Field(default=None, gt=0, lt=1, description="EMA decay of the edited weights "
+                              "(checkpoints are the EMA weights); none by default")
+    retain: bool = Field(default=True, description="ablation switch: the retain term")
+    redirect: bool = Field(default=True, description="ablation switch: the redirect term")
+
+    @model_validator(mode="after")
+    def _some_loss(self):
+        if not (self.retain or self.redirect):
+            raise ValueError("at least one of edit.retain and edit.redirect must be true")
+        return self
+
+
+class MoREOptions(_Strict):
+    """MoRE takes no ``method.options``: its settings are the spec sections ``classifier`` and ``edit``."""
