@@ -112,7 +112,7 @@ def _print_summary(report) -> None:
                   row.zoo_entry or "-")
     console.print(t)
     lat = r.latency
-    if lat:
+    if lat and lat.ratio is not None:
         cpu = f", CPU time {lat.cpu_ratio:.3f}" if lat.cpu_ratio is not None else ""
         console.print(f"inference latency edited/base: {lat.ratio:.3f}{cpu} "
                       f"({lat.edited_ms:.2f} ms vs {lat.base_ms:.2f} ms)")

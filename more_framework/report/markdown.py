@@ -90,7 +90,7 @@ def summary_table(r: RunReport) -> list[str]:
 def latency_section(r: RunReport) -> list[str]:
     """The inference latency of base and edited policy, what their networks' comparison showed, their FLOPs."""
     lat = r.latency
-    if not lat:
+    if not lat or lat.ratio is None:
         return []
     L = ["## Inference latency", "",
          f"One `predict_action_chunk` call (batch 1), median of {lat.repeats} interleaved calls: base "

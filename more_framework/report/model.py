@@ -95,7 +95,7 @@ class EditedRates(Rates):
 class TargetRow(ReportModel):
     """One desired set S: the base policy's and the edited policy's rates, and the zoo entry published."""
 
-    target: list[str]
+    target: list[str] = Field(default_factory=list)
     label: str
     base: Rates
     edited: EditedRates
@@ -132,11 +132,11 @@ class EvalInfo(ReportModel):
 class Latency(ReportModel):
     """One ``predict_action_chunk`` call (batch 1) of the base and the edited policy, interleaved."""
 
-    base_ms: float
-    edited_ms: float
-    ratio: float
+    base_ms: float | None = None
+    edited_ms: float | None = None
+    ratio: float | None = None
     cpu_ratio: float | None = None
-    repeats: int
+    repeats: int | None = None
     #: exact FLOPs of one chunk, ``{"base", "edited"}``, or ``{"error"}`` when the counter cannot trace it
     flops: dict[str, Any] | None = None
     #: :func:`more_framework.engine.compare_architecture`
@@ -160,18 +160,19 @@ class CompletedTarget(ReportModel):
 
 class RunReport(ReportModel):
     """``report.json`` of ``more apply``. A run that failed after claiming its output directory has ``failed``,
-    ``completed`` and ``published`` instead of the targets, summary and artifacts."""
+    ``completed`` and ``published`` instead of the targets, summary and artifacts. The engine sets every field of
+    its kind of report; a reader is given what a record holds (the tables read records of every version)."""
 
-    name: str
+    name: str = ""
     description: str = ""
-    task: str
-    modes: list[str]
-    backbone: str
+    task: str = ""
+    modes: list[str] = Field(default_factory=list)
+    backbone: str = ""
     features: str | None = None
     labeler: str | None = None
-    method: str
-    method_kind: str
-    base: BaseRef
+    method: str = ""
+    method_kind: str = ""
+    base: BaseRef | None = None
     #: :attr:`more_framework.data.editing.EditingData.summary`
     editing_data: dict[str, Any] | None = None
     #: every method section of the spec (``edit``, ``classifier``, ...) and ``method`` (name, options)
