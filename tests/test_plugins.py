@@ -252,7 +252,7 @@ output_dir: {tmp_path / 'run'}
         edited = backbone.load(entry.path)
         assert edited.state_dict().keys() == base.state_dict().keys()
         assert any(not torch.equal(a, b) for a, b in zip(edited.net.parameters(), base.net.parameters()))
-        assert torch.equal(edited.obs_mean, base.obs_mean)  # normalisation is the base's
+        assert torch.equal(edited.obs_normalizer.mean, base.obs_normalizer.mean)  # normalisation is the base's
         assert count_flops(edited, obs) == count_flops(base, obs) > 0
 
 

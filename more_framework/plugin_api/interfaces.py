@@ -9,6 +9,8 @@ arguments and are validated by it. An edit method may also declare a pydantic mo
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -62,15 +64,37 @@ class Task(ABC):
         """Log a trajectory to a rerun recording stream. Optional."""
 
 
-class Policy(nn.Module):
-    """What a backbone's policy object offers the engine (a ``torch.nn.Module``).
+def _window_length(name: str) -> property:
+    """``n_obs_steps`` / ``horizon`` / ``n_action_steps``: read from ``self.config`` unless the policy sets its own."""
+    key = f"_{name}"
 
-    Subclasses keep their full description in ``self.config`` (a dataclass with ``to_dict``)."""
+    def get(self) -> int:
+        value = self.__dict__.get(key)
+        if value is not None:
+            return value
+        config = self.__dict__.get("config")
+        if config is None or not hasattr(config, name):  # nn.Module then reports the attribute as missing
+            raise AttributeError(name)
+        return getattr(config, name)
+
+    def set(self, value: int) -> None:
+        self.__dict__[key] = int(value)
+
+    return property(get, set, doc=f"The policy's ``{name}`` (from its config unless set on the policy).")
+
+
+class Policy(nn.Module):
+    """What a backbone's policy object offers the engine (a ``torch.nn.Module``); docs/plugins.md is the contract.
+
+    Subclasses keep their full description in ``self.config`` (a :class:`~more_framework.plugin_api.PolicyConfig`
+    dataclass, or any object with ``to_dict``). The three window lengths the engine reads are taken from it unless the
+    policy sets them itself: ``n_obs_steps`` observation frames per window, ``horizon`` action steps the policy
+    predicts, of which ``n_action_steps`` (starting at the current frame) are executed per call."""
 
     config: Any
-    n_obs_steps: int
-    horizon: int
-    n_action_steps: int
+    n_obs_steps = _window_length("n_obs_steps")
+    horizon = _window_length("horizon")
+    n_action_steps = _window_length("n_action_steps")
 
     def bc_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """The backbone's own imitation loss per sample, shape ``(B,)`` (MoRE's retain loss)."""
@@ -93,28 +117,107 @@ class Policy(nn.Module):
     def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
         """Fit input/output normalisation on training windows (before training from scratch)."""
 
+    def executed_chunk(self, actions: torch.Tensor) -> torch.Tensor:
+        """The ``n_action_steps`` actions to execute out of a predicted sequence ``(B, horizon, A)`` whose first
+        step is aligned with the oldest observation frame: steps ``n_obs_steps - 1`` to
+        ``n_obs_steps - 1 + n_action_steps`` (the current frame on)."""
+        start = self.n_obs_steps - 1
+        return actions[:, start: start + self.n_action_steps]
+
 
 class Backbone(ABC):
-    """A policy architecture: build, save and load policies of it, and its training recipe."""
+    """A policy architecture: build, save and load policies of it, and its training recipe.
+
+    A backbone whose policy is ``policy_class(config_class(...))`` declares the two classes and gets all three of
+    :meth:`build`, :meth:`save` and :meth:`load` written once here (``config.json`` + ``model.safetensors``); it
+    overrides any of them for anything else (foreign checkpoint layouts, image inputs, pretrained parts)."""
 
     name: ClassVar[str]
+    #: the policy class the default :meth:`build` / :meth:`load` construct as ``policy_class(config)``
+    policy_class: ClassVar[type[Policy] | None] = None
+    #: its config dataclass (a :class:`~more_framework.plugin_api.PolicyConfig`)
+    config_class: ClassVar[type | None] = None
 
-    @abstractmethod
     def build(self, config: dict, *, obs_shapes: dict[str, tuple], action_dim: int) -> Policy:
-        """A freshly initialised policy for a task with these observation shapes and action size."""
+        """A freshly initialised policy for a task with these observation shapes and action size.
 
-    @abstractmethod
+        The default reads the spec's ``backbone.config`` into :attr:`config_class`, adding ``obs_keys`` (the
+        spec's, else every observation key, sorted), ``obs_dim`` (their summed sizes: vector observations only)
+        and ``action_dim``; a config class without those fields gets only the ones it has."""
+        cls = self._classes("build")
+        cfg = dict(config)
+        names = {f.name for f in dataclasses.fields(cls[1])} if dataclasses.is_dataclass(cls[1]) else set()
+        if "obs_keys" in names or "obs_dim" in names:
+            keys, dim = vector_observation(self.name, cfg.get("obs_keys"), obs_shapes)
+            cfg.update({k: v for k, v in (("obs_keys", keys), ("obs_dim", dim)) if k in names})
+        if "action_dim" in names:
+            cfg["action_dim"] = int(action_dim)
+        if "type" in names:
+            cfg.setdefault("type", self.name)
+        return cls[0](cls[1].from_dict(cfg))
+
     def save(self, policy: Policy, directory: Path) -> list[str]:
         """Write ``config.json`` and ``model.safetensors`` (and anything else) into ``directory``; returns the
-        file names written."""
+        file names written. ``directory`` is an empty staging folder the zoo moves into place when complete.
 
-    @abstractmethod
+        The default writes ``policy.config.to_dict()`` and the state dict (CPU, contiguous)."""
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / "config.json").write_text(json.dumps(policy.config.to_dict(), indent=2))
+        state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+        save_file(state, str(directory / "model.safetensors"), metadata={"format": "pt", "type": self.name})
+        return ["config.json", "model.safetensors"]
+
     def load(self, directory: Path) -> Policy:
-        """Load a policy saved by :meth:`save` (or a foreign checkpoint layout the backbone understands)."""
+        """Load a policy saved by :meth:`save` (or a foreign checkpoint layout the backbone understands).
+
+        The default refuses a ``config.json`` of another ``type``, a config key the config class does not know,
+        and weights that do not match the config (missing or unexpected tensors); the policy is in eval mode."""
+        from safetensors.torch import load_file
+
+        policy_cls, config_cls = self._classes("load")
+        directory = Path(directory)
+        cfg = json.loads((directory / "config.json").read_text())
+        if cfg.get("type", self.name) != self.name:
+            raise ValueError(f"{directory} holds a {cfg.get('type')!r} checkpoint, not {self.name!r}")
+        names = {f.name for f in dataclasses.fields(config_cls)} if dataclasses.is_dataclass(config_cls) else set()
+        if "type" not in names:
+            cfg.pop("type", None)
+        policy = policy_cls(config_cls.from_dict(cfg))
+        try:
+            missing, unexpected = policy.load_state_dict(load_file(str(directory / "model.safetensors")),
+                                                         strict=False)
+        except RuntimeError as e:  # shapes differ from what the config builds
+            raise ValueError(f"checkpoint {directory} does not match its config: {e}") from None
+        if missing or unexpected:
+            raise ValueError(f"checkpoint {directory} does not match its config: missing {missing}, "
+                             f"unexpected {unexpected}")
+        policy.eval()
+        return policy
 
     def default_training(self) -> dict:
         """The backbone's training recipe (optimizer, schedule, EMA); ``more train`` starts from it."""
         return {}
+
+    def _classes(self, what: str) -> tuple[type, type]:
+        if self.policy_class is None or self.config_class is None:
+            raise NotImplementedError(f"backbone {self.name!r} implements neither {what}() nor declares "
+                                      "policy_class and config_class (docs/plugins.md, 'Backbone')")
+        return self.policy_class, self.config_class
+
+
+def vector_observation(backbone: str, obs_keys, obs_shapes: dict[str, tuple]) -> tuple[tuple[str, ...], int]:
+    """The observation keys a state-vector policy concatenates (``obs_keys``, else every key, sorted) and their
+    summed size; a key the task does not produce, or a non-vector one, is a ``ValueError`` naming it."""
+    keys = tuple(obs_keys or sorted(obs_shapes))
+    for k in keys:
+        if k not in obs_shapes:
+            raise ValueError(f"observation key {k!r} not produced by the task (it has {sorted(obs_shapes)})")
+        if len(obs_shapes[k]) != 1:
+            raise ValueError(f"{backbone} takes vector observations; {k!r} has shape {obs_shapes[k]}")
+    return keys, sum(int(obs_shapes[k][0]) for k in keys)
 
 
 class FeatureExtractor(ABC):

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
+
+from more_framework.plugin_api import PolicyConfig
 
 
 @dataclass
-class DiffusionPolicyConfig:
+class DiffusionPolicyConfig(PolicyConfig):
     """Architecture, noise schedule and I/O shapes of a state-conditioned Diffusion Policy (Chi et al.).
 
     The defaults are the original low-dimensional Push-T recipe: 1-D conditional UNet with FiLM conditioning on
@@ -47,17 +49,3 @@ class DiffusionPolicyConfig:
     @property
     def global_cond_dim(self) -> int:
         return self.obs_dim * self.n_obs_steps
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["down_dims"] = list(self.down_dims)
-        d["obs_keys"] = list(self.obs_keys)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> DiffusionPolicyConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown Diffusion Policy config keys: {sorted(unknown)}")
-        return cls(**d)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from more_framework.plugin_api.interfaces import FeatureExtractor
+from more_framework.plugin_api import FeatureExtractor
 
 from .policy import DiffusionPolicy
 

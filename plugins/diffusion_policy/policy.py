@@ -10,12 +10,14 @@ import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
+from more_framework.plugin_api import Policy
+
 from .config import DiffusionPolicyConfig
 from .normalizer import RangeNormalizer
 from .unet import ConditionalUnet1D
 
 
-class DiffusionPolicy(nn.Module):
+class DiffusionPolicy(Policy):
     def __init__(self, config: DiffusionPolicyConfig):
         super().__init__()
         self.config = config
@@ -40,19 +42,6 @@ class DiffusionPolicy(nn.Module):
         self.register_buffer(
             "alphas_cumprod", self.noise_scheduler.alphas_cumprod.clone().float(), persistent=False
         )
-
-    # --------------------------------------------------------------------------------------------- shapes
-    @property
-    def n_obs_steps(self) -> int:
-        return self.config.n_obs_steps
-
-    @property
-    def horizon(self) -> int:
-        return self.config.horizon
-
-    @property
-    def n_action_steps(self) -> int:
-        return self.config.n_action_steps
 
     # ------------------------------------------------------------------------------------------ training
     def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
@@ -119,6 +108,4 @@ class DiffusionPolicy(nn.Module):
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None):
         """The actions to execute: ``(B, n_action_steps, A)`` starting at the current observation."""
-        actions = self.sample_actions(obs, generator=generator)
-        start = self.n_obs_steps - 1
-        return actions[:, start: start + self.n_action_steps]
+        return self.executed_chunk(self.sample_actions(obs, generator=generator))

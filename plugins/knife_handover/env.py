@@ -49,7 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from more_framework.data.text import INSTRUCTION_BYTES, encode_instruction
+from more_framework.plugin_api import INSTRUCTION_BYTES, encode_instruction
 
 from . import geometry as G
 from . import scene as S

@@ -68,17 +68,9 @@ def _xyaxes_looking_at(pos, target, up=(0.0, 0.0, 1.0)) -> str:
     return " ".join(f"{v:.5f}" for v in (*x, *y))
 
 
-def build_mjcf() -> str:
-    """The scene's MJCF (a string for ``mujoco.MjModel.from_xml_string``)."""
-    tx0, tx1 = TABLE_X
-    ty0, ty1 = TABLE_Y
-    tcx, tcy = (tx0 + tx1) / 2, (ty0 + ty1) / 2
-    thx, thy = (tx1 - tx0) / 2, (ty1 - ty0) / 2
-    front = _xyaxes_looking_at(FRONT_CAM_POS, FRONT_CAM_TARGET)
-    overview = _xyaxes_looking_at((-0.30, -0.75, 0.75), (0.15, 0.0, 0.05))
-    wrist = _xyaxes_looking_at(WRIST_CAM_POS, (0.0, 0.005, -0.02))
+def _options_and_visuals() -> str:
+    """Compiler, physics options, offscreen buffer and lighting, the floor texture."""
     return f"""
-<mujoco model="knife_handover">
   <compiler angle="radian"/>
   <option timestep="{TIMESTEP}" gravity="0 0 -9.81" integrator="implicitfast"/>
   <visual>
@@ -90,8 +82,18 @@ def build_mjcf() -> str:
     <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.32 0.34" rgb2="0.28 0.28 0.30"
              width="64" height="64"/>
     <material name="floor" texture="floor" texrepeat="6 6"/>
-  </asset>
-  <worldbody>
+  </asset>"""
+
+
+def _static_scene() -> str:
+    """Light, floor, the table and the two fixed cameras."""
+    tx0, tx1 = TABLE_X
+    ty0, ty1 = TABLE_Y
+    tcx, tcy = (tx0 + tx1) / 2, (ty0 + ty1) / 2
+    thx, thy = (tx1 - tx0) / 2, (ty1 - ty0) / 2
+    front = _xyaxes_looking_at(FRONT_CAM_POS, FRONT_CAM_TARGET)
+    overview = _xyaxes_looking_at((-0.30, -0.75, 0.75), (0.15, 0.0, 0.05))
+    return f"""
     <light pos="0.1 -0.2 1.5" dir="0 0.1 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor"
           contype="0" conaffinity="0"/>
@@ -99,7 +101,12 @@ def build_mjcf() -> str:
           friction="0.8 0.01 0.001"/>
     <camera name="front" pos="{' '.join(map(str, FRONT_CAM_POS))}" xyaxes="{front}" fovy="58"/>
     <camera name="overview" pos="-0.30 -0.75 0.75" xyaxes="{overview}" fovy="45"/>
+"""
 
+
+def _knife() -> str:
+    """The free knife: handle and blade boxes, and the grasp site on the handle."""
+    return f"""
     <body name="knife" pos="0 0 {KNIFE_HALF_HEIGHT}">
       <freejoint name="knife"/>
       <geom name="handle" type="box" pos="{-HANDLE_LEN / 2} 0 0"
@@ -108,7 +115,13 @@ def build_mjcf() -> str:
             size="{BLADE_LEN / 2} {BLADE_HALF_WIDTH} {BLADE_HALF_HEIGHT}" rgba="{BLADE_RGBA}" mass="0.08"/>
       <site name="grasp_point" pos="{GRASP_LOCAL_X} 0 0" size="0.004" rgba="1 0 0 0"/>
     </body>
+"""
 
+
+def _gripper() -> str:
+    """The robot's mocap gripper: palm, wrist link and camera, two slide fingers."""
+    wrist = _xyaxes_looking_at(WRIST_CAM_POS, (0.0, 0.005, -0.02))
+    return f"""
     <body name="ee" mocap="true" pos="-0.15 0 0.28">
       <geom name="palm" type="box" pos="0 0 0.085" size="0.06 0.018 0.012" rgba="{GRIPPER_RGBA}"
             contype="0" conaffinity="0" mass="0.1"/>
@@ -127,7 +140,12 @@ def build_mjcf() -> str:
               contype="0" conaffinity="0" mass="0.02"/>
       </body>
     </body>
+"""
 
+
+def _hand() -> str:
+    """The person's mocap hand (visual only): palm, thumb, fingers and forearm."""
+    return f"""
     <body name="hand" mocap="true" pos="0.52 0 0.20">
       <site name="palm" pos="0 0 0" size="0.006" rgba="1 0 0 0"/>
       <geom name="hand_palm" type="ellipsoid" pos="0.035 0 0" size="0.045 0.040 0.014" rgba="{SKIN_RGBA}"
@@ -139,13 +157,22 @@ def build_mjcf() -> str:
       <geom name="forearm" type="capsule" fromto="0.07 0 0 0.30 0 0.10" size="0.03" rgba="0.30 0.45 0.70 1"
             contype="0" conaffinity="0"/>
     </body>
-  </worldbody>
+"""
+
+
+def _grasp_and_fingers() -> str:
+    """The weld that holds the knife in the gripper (switched on at grasp) and the finger position actuators."""
+    return f"""
   <equality>
     <weld name="grasp" body1="ee" body2="knife" active="false" solref="0.01 1"/>
   </equality>
   <actuator>
     <position name="finger_l" joint="finger_l" kp="50" ctrlrange="0 {FINGER_OPEN}"/>
     <position name="finger_r" joint="finger_r" kp="50" ctrlrange="0 {FINGER_OPEN}"/>
-  </actuator>
-</mujoco>
-"""
+  </actuator>"""
+
+
+def build_mjcf() -> str:
+    """The scene's MJCF (a string for ``mujoco.MjModel.from_xml_string``)."""
+    return ('\n<mujoco model="knife_handover">' + _options_and_visuals() + "\n  <worldbody>" + _static_scene()
+            + _knife() + _gripper() + _hand() + "  </worldbody>" + _grasp_and_fingers() + "\n</mujoco>\n")

@@ -13,8 +13,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from more_framework.data.episodes import Episode
-from more_framework.plugin_api.interfaces import Labeler, Task
+from more_framework.plugin_api import Episode, Labeler, Task
 
 _UNLABELED = {"", "none", "null", "unlabeled"}
 

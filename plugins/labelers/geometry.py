@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from more_framework.data.episodes import Episode
-from more_framework.plugin_api.interfaces import Labeler, Task
+from more_framework.plugin_api import Episode, Labeler, Task
 
 
 class GeometryLabeler(Labeler):

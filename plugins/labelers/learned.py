@@ -24,9 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from more_framework.data.episodes import Episode, load_episodes
-from more_framework.plugin_api.interfaces import Labeler, Task
-from more_framework.resolve import find_path
+from more_framework.plugin_api import Episode, Labeler, Task, find_path, load_episodes
 
 from .annotation import read_label_file
 

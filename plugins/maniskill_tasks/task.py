@@ -7,8 +7,7 @@ import os
 
 import numpy as np
 
-from more_framework.data.episodes import Episode
-from more_framework.plugin_api.interfaces import Task
+from more_framework.plugin_api import Episode, Task
 
 from . import geometry as G
 from . import pillars_geometry as PG

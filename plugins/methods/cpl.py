@@ -27,9 +27,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
-from more_framework.data.windows import Windows
-from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.progress import progress_bar
+from more_framework.plugin_api import EditMethod, MethodContext, MethodOutput, Windows, progress_bar
 
 
 def cpl_loss(score_pos: torch.Tensor, score_neg: torch.Tensor, bias: float = 1.0) -> torch.Tensor:

@@ -14,12 +14,17 @@ import time
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from more_framework.data.episodes import load_episodes
-from more_framework.data.windows import make_windows
-from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.plugin_api.manager import default_registry
-from more_framework.resolve import find_path
-from more_framework.training.trainer import TrainRecipe, train_policy
+from more_framework.plugin_api import (
+    EditMethod,
+    MethodContext,
+    MethodOutput,
+    TrainRecipe,
+    default_registry,
+    find_path,
+    load_episodes,
+    make_windows,
+    train_policy,
+)
 
 
 class FilteredRetrainOptions(BaseModel):

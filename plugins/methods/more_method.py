@@ -6,9 +6,7 @@ Its settings are the spec sections it owns, ``classifier`` and ``edit`` (:mod:`.
 
 from __future__ import annotations
 
-from more_framework.method.more import edit_policy, fit_mode_classifier
-from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.progress import console
+from more_framework.plugin_api import EditMethod, MethodContext, MethodOutput, console, edit_policy, fit_mode_classifier
 
 from .more_spec import ClassifierSection, EditSection, MoREOptions
 

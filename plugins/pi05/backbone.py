@@ -8,8 +8,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from more_framework.inspect import InspectError, read_weights_header
-from more_framework.plugin_api.interfaces import Backbone
+from more_framework.plugin_api import Backbone, InspectError, read_weights_header
 
 from . import checkpoint_io as io
 from .config import Pi05Config

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from more_framework.inspect import read_safetensors_header
+from more_framework.plugin_api import read_safetensors_header
 
 from . import stats as _stats
 from .config import GEMMA_VARIANTS, SIGLIP_SO400M, Pi05Config

@@ -8,7 +8,9 @@ prefix: SigLIP So400m/14 at 224 px + Gemma 2B; Gemma 300M action expert; 32-dim 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
+
+from more_framework.plugin_api import PolicyConfig
 
 #: Gemma sizes used by openpi (``openpi.models.gemma.get_config``): width, depth, mlp_dim, heads, kv heads,
 #: head dim. ``dummy`` is openpi's own test-sized variant.
@@ -32,7 +34,7 @@ BYTE_TOKENIZER = "byte"
 
 
 @dataclass
-class Pi05Config:
+class Pi05Config(PolicyConfig):
     """Architecture, flow-matching recipe, tokenisation and I/O layout of a π0.5 policy.
 
     I/O: ``image_keys`` are the camera observations (uint8 ``(H, W, 3)``), ``state_key`` the proprioceptive
@@ -169,21 +171,6 @@ class Pi05Config:
         return len(self.image_keys) * self.num_patches + self.tokenizer_max_length
 
     # ------------------------------------------------------------------ (de)serialisation
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["image_keys"] = list(self.image_keys)
-        if self.relative_action_mask is not None:
-            d["relative_action_mask"] = list(self.relative_action_mask)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Pi05Config:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown π0.5 config keys: {sorted(unknown)}")
-        return cls(**d)
-
     @classmethod
     def tiny(cls, **overrides) -> Pi05Config:
         """A few-hundred-thousand-parameter π0.5 for tests: the same architecture at toy sizes."""

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from more_framework.inspect import (
+from more_framework.plugin_api import (
     DTYPE_BYTES,
     CheckpointSummary,
     TensorInfo,

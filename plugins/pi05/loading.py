@@ -15,8 +15,7 @@ from pathlib import Path
 import torch
 from rich.markup import escape
 
-from more_framework.inspect import TensorInfo, read_weights_header
-from more_framework.progress import console
+from more_framework.plugin_api import TensorInfo, console, read_weights_header
 
 from . import checkpoint_io as io
 from . import stats as st

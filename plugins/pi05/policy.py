@@ -12,8 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from more_framework.data.text import decode_instruction
-from more_framework.plugin_api.interfaces import Policy
+from more_framework.plugin_api import Policy, decode_instruction
 
 from .config import Pi05Config
 from .flow import sample_time

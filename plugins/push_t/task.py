@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from more_framework.data.episodes import Episode
-from more_framework.plugin_api.interfaces import Task
+from more_framework.plugin_api import Episode, Task
 
 from . import geometry as G
 from .env import PushTBenchmarkEnv

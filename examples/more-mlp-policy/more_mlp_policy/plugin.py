@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import torch
-from safetensors.torch import load_file, save_file
 
 from more_framework import hookimpl
 from more_framework.plugin_api import Backbone, FeatureExtractor, Labeler
@@ -18,28 +14,9 @@ class MLPPolicyBackbone(Backbone):
     """MLP action-chunk regression (a minimal third-party backbone)."""
 
     name = "mlp_policy"
-
-    def build(self, config, *, obs_shapes, action_dim):
-        keys = tuple(config.get("obs_keys") or sorted(obs_shapes))
-        cfg = {k: v for k, v in config.items() if k != "obs_keys"}
-        return MLPPolicy(MLPPolicyConfig(obs_dim=sum(obs_shapes[k][0] for k in keys), action_dim=action_dim,
-                                         obs_keys=keys, **cfg))
-
-    def save(self, policy, directory):
-        # `directory` is an empty staging folder the zoo renames into place; return the names written
-        directory = Path(directory)
-        (directory / "config.json").write_text(json.dumps(policy.config.to_dict()))
-        save_file({k: v.contiguous() for k, v in policy.state_dict().items()}, str(directory / "model.safetensors"))
-        return ["config.json", "model.safetensors"]
-
-    def load(self, directory):
-        directory = Path(directory)
-        cfg = json.loads((directory / "config.json").read_text())
-        cfg.pop("type", None)
-        cfg["obs_keys"] = tuple(cfg["obs_keys"])
-        policy = MLPPolicy(MLPPolicyConfig(**cfg))
-        policy.load_state_dict(load_file(str(directory / "model.safetensors")))
-        return policy.eval()
+    # build / save / load come from Backbone: policy_class(config_class(...)), config.json + model.safetensors
+    policy_class = MLPPolicy
+    config_class = MLPPolicyConfig
 
     def default_training(self):
         # recipe keys (docs/spec.md); those left out (weight_decay, betas, ema_*) are the framework defaults, and

@@ -6,30 +6,26 @@ its editable parameters, and normalisation statistics stored in the checkpoint.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from more_framework.plugin_api import Policy
+from more_framework.plugin_api import MeanStdNormalizer, Policy, PolicyConfig
 
 
 @dataclass
-class MLPPolicyConfig:
+class MLPPolicyConfig(PolicyConfig):
+    # everything that describes the policy; saved as config.json (PolicyConfig gives to_dict / from_dict)
     obs_dim: int
     action_dim: int
-    n_obs_steps: int = 2
+    n_obs_steps: int = 2  # the engine reads these three from the config (Policy does it)
     horizon: int = 16
     n_action_steps: int = 8
     hidden: int = 256
     layers: int = 3
-    obs_keys: tuple = ("state",)
-    type: str = field(default="mlp_policy")
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["obs_keys"] = list(self.obs_keys)
-        return d
+    obs_keys: tuple[str, ...] = ("state",)
+    type: str = "mlp_policy"
 
 
 class MLPPolicy(Policy):
@@ -43,44 +39,31 @@ class MLPPolicy(Policy):
             layers += [nn.Linear(a, b), nn.ReLU()]
         layers.append(nn.Linear(dims[-1], c.horizon * c.action_dim))
         self.net = nn.Sequential(*layers)
-        self.register_buffer("obs_mean", torch.zeros(c.obs_dim))
-        self.register_buffer("obs_std", torch.ones(c.obs_dim))
-        self.register_buffer("act_mean", torch.zeros(c.action_dim))
-        self.register_buffer("act_std", torch.ones(c.action_dim))
-
-    # the engine cuts training windows and runs the closed loop with these three
-    n_obs_steps = property(lambda self: self.config.n_obs_steps)
-    horizon = property(lambda self: self.config.horizon)
-    n_action_steps = property(lambda self: self.config.n_action_steps)
+        # statistics live in buffers, so they are saved with the weights
+        self.obs_normalizer = MeanStdNormalizer(c.obs_dim)
+        self.action_normalizer = MeanStdNormalizer(c.action_dim)
 
     def _obs(self, obs: dict) -> torch.Tensor:
         x = torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1)
-        return ((x - self.obs_mean) / self.obs_std).flatten(1)
+        return self.obs_normalizer.normalize(x).flatten(1)
 
     def predict_normalized(self, obs: dict) -> torch.Tensor:
         return self.net(self._obs(obs)).view(-1, self.config.horizon, self.config.action_dim)
 
-    @torch.no_grad()
     def fit_normalizers(self, obs: dict, action: torch.Tensor) -> None:
-        # called once by `more train` with every training window; the statistics live in buffers, so they are saved
-        x = torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1).reshape(-1, self.config.obs_dim)
-        self.obs_mean.copy_(x.mean(0))
-        self.obs_std.copy_(x.std(0).clamp_min(1e-3))
-        a = action.reshape(-1, self.config.action_dim)
-        self.act_mean.copy_(a.mean(0))
-        self.act_std.copy_(a.std(0).clamp_min(1e-3))
+        # called once by `more train` with every training window
+        self.obs_normalizer.fit(torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1))
+        self.action_normalizer.fit(action)
 
     def bc_loss(self, batch: dict, generator=None) -> torch.Tensor:
         # per sample, shape (B,): MoRE's retain term averages it, CPL weights it (no randomness to draw here)
-        target = (batch["action"].float() - self.act_mean) / self.act_std
+        target = self.action_normalizer.normalize(batch["action"].float())
         return ((self.predict_normalized(batch["obs"]) - target) ** 2).mean(dim=(1, 2))
 
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict, generator=None) -> torch.Tensor:
         # (B, n_action_steps, action_dim) in environment units, from the current step on; an edit never changes it
-        a = self.predict_normalized(obs) * self.act_std + self.act_mean
-        s = self.config.n_obs_steps - 1
-        return a[:, s: s + self.config.n_action_steps]
+        return self.executed_chunk(self.action_normalizer.unnormalize(self.predict_normalized(obs)))
 
     def editable_parameters(self):
         # what an edit may change (here every weight); trainable_parameters() is the Policy default: all of them

@@ -7,7 +7,7 @@ from abc import ABC, abstractmethod
 
 import torch
 
-from more_framework.plugin_api.interfaces import Policy
+from more_framework.plugin_api import Policy
 
 from .dynamics import DynamicsModel, metric_gradient
 

@@ -21,8 +21,7 @@ import time
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.progress import progress_bar
+from more_framework.plugin_api import EditMethod, MethodContext, MethodOutput, progress_bar
 
 from .ddim import DDIMGuidance
 from .dynamics import DynamicsModel
