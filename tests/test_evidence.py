@@ -30,6 +30,7 @@ def test_wilson_interval_known_values():
     assert wilson_interval(0, 10) == pytest.approx((0.0, 27.75), abs=0.01)
     assert wilson_interval(10, 10) == pytest.approx((72.25, 100.0), abs=0.01)
     assert wilson_interval(5, 10) == pytest.approx((23.66, 76.34), abs=0.01)
+    assert all(wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 100.0 for n in (1, 3, 50, 150, 999))
     assert wilson_interval(48, 50) == pytest.approx((86.5, 98.9), abs=0.1)
     assert all(math.isnan(x) for x in wilson_interval(0, 0))
     r = pooled_rates(45, 49, 50)

@@ -20,7 +20,10 @@ def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return 100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)
+    # no success / no failure: the bound is exactly 0 / 100 (in floats centre - half is ~1e-17, not 0)
+    low = 0.0 if k == 0 else max(0.0, centre - half)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return 100.0 * low, 100.0 * high
 
 
 def pooled_rates(completed_in_target: int, completed: int, n: int) -> dict:
