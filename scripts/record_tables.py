@@ -35,8 +35,32 @@ def current_files() -> dict[str, str]:
 
 
 def report(name: str) -> dict | None:
+    """The record's report, with the command that made it under ``"_command"`` (for :func:`base_now`)."""
     rec = load_record(name)
-    return None if rec is None else rec["report"]
+    return None if rec is None else {**rec["report"], "_command": rec.get("command", "")}
+
+
+def base_now(rep: dict) -> tuple[str, str] | None:
+    """``(spec, checkpoint)`` when the spec an apply/compare record ran now names another base checkpoint than the
+    one the run loaded (``policy.checkpoint``, overrides in the command included); else ``None``."""
+    import shlex
+
+    from omegaconf import OmegaConf
+
+    words = shlex.split(rep.get("_command") or "")
+    if len(words) < 3 or words[0] != "more" or words[1] not in ("apply", "compare"):
+        return None
+    then = (rep.get("base") or {}).get("checkpoint") if isinstance(rep.get("base"), dict) else None
+    spec = ROOT / words[2]
+    if then is None or not spec.is_file():
+        return None
+    cfg = OmegaConf.load(spec)
+    overrides = [w for w in words[3:] if "=" in w and not w.startswith("-")]
+    if overrides:
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    now = OmegaConf.select(cfg, "policy.checkpoint")
+    now = str(now).removeprefix("zoo:") if now is not None else None
+    return (words[2], now) if now is not None and now != then else None
 
 
 def _plugin_prefixes(code: dict) -> list[str]:
@@ -86,7 +110,7 @@ def _presentation(path: str) -> bool:
 
 def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
     """``abc1234``, ``+dirty`` if the tree was dirty at the run's start, ``†`` if code changed since (a note
-    names the files)."""
+    names the files), ``‡`` if its spec now names another base checkpoint (a note names both)."""
     if rep is None:
         return ""
     code = rep.get("code") or {}
@@ -97,6 +121,11 @@ def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
         cell += " †"
         shown = ", ".join(changed[:6]) + (f" and {len(changed) - 6} more" if len(changed) > 6 else "")
         notes.append(f"† {label}: ran on {commit}; its code has changed since in {shown}.")
+    moved = base_now(rep)
+    if moved:
+        cell += " ‡"
+        notes.append(f"‡ {label}: edited {rep['base']['checkpoint']}; {moved[0]} now names {moved[1]} "
+                     "(a re-run edits that one).")
     return cell
 
 

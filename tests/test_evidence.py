@@ -75,6 +75,23 @@ def test_with_the_modules_a_run_used_only_those_count():
     assert "more_framework/records.py" in used and all(u.endswith(".py") for u in used)
 
 
+def test_a_record_is_marked_when_its_spec_now_names_another_base():
+    rep = _report()
+    rep.update(base={"checkpoint": "push_t/dp-base@0"}, _command="more apply specs/push_t.yaml name=x --record x")
+    notes = []
+    assert record_tables.code_cell(rep, notes, "MoRE row").endswith("‡")
+    assert notes and "edited push_t/dp-base@0; specs/push_t.yaml now names push_t/dp-base@" in notes[0]
+    # the base it names now, or an override in the command that named the one it ran: not marked
+    from omegaconf import OmegaConf
+
+    now = str(OmegaConf.load(ROOT / "specs" / "push_t.yaml").policy.checkpoint).removeprefix("zoo:")
+    rep["base"] = {"checkpoint": now}
+    assert record_tables.base_now(rep) is None
+    rep.update(base={"checkpoint": "push_t/dp-base@0"},
+               _command="more apply specs/push_t.yaml policy.checkpoint=zoo:push_t/dp-base@0")
+    assert record_tables.base_now(rep) is None
+
+
 def test_a_run_on_a_dirty_tree_says_so():
     rep = _report()
     rep["code"]["git_dirty"] = True
