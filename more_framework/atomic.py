@@ -262,3 +262,27 @@ def atomic_directory(path: str | Path, replace: bool = False, *, allow: str = DE
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def write_text_atomic(path: str | Path, text: str, *, replace: bool = False, mode: int = 0o644) -> Path:
+    """Write ``text`` to ``path`` through a temporary sibling, so that a reader sees the old file or the new one,
+    never half of one. ``replace=False`` (the default) never replaces an existing file: the complete file is
+    hard-linked into place, which fails with :class:`OutputExistsError` if ``path`` exists or appears meanwhile.
+    The file is made readable by ``mode`` (a record or zoo file is read by everyone who reads the checkout)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, mode)
+        if replace:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise OutputExistsError(f"{path} exists; it is never replaced") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

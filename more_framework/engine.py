@@ -17,7 +17,6 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import IO
 import numpy as np
 import torch
 
+from .atomic import write_text_atomic
 from .data.editing import EditingData, build_editing_data
 from .eval.latency import compare_latency, count_flops, latency_ratio
 from .eval.metrics import avg_max, pooled_rates, rollout_summary, seed_std
@@ -211,19 +211,9 @@ def supersede(out: Path) -> Path | None:
 
 
 def write_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to a temporary sibling and rename it onto ``path``: a reader sees the old file or the new
-    one, never half of one."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``text`` onto ``path`` (replacing it) through a temporary sibling: a reader sees the old file or the
+    new one, never half of one."""
+    return write_text_atomic(path, text, replace=True)
 
 
 def write_failure_report(out: Path, spec: EditSpec, r: Resolved, err: BaseException, stage: str, *, code: dict,

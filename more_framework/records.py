@@ -17,9 +17,10 @@ import json
 import os
 import re
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+from .atomic import write_text_atomic
 
 FORMAT = "more-record/1"
 KINDS = ("apply", "compare", "train", "zoo_evaluate", "benchmark", "labeler_agreement")
@@ -108,20 +109,8 @@ def write_record(report: dict, kind: str, name: str, root: str | Path | None = N
     path = check_writable(name, root, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(make_record(report, kind, name), indent=1, default=float, sort_keys=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # readable by everyone who reads the checkout
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            os.link(tmp, path)  # fails if a record appeared meanwhile: never replaced silently
-            os.unlink(tmp)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # linked into place unless overwrite: a record that appeared meanwhile is never replaced silently
+    write_text_atomic(path, text, replace=overwrite)
     return path
 
 

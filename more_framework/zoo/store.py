@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import atomic_directory
+from ..atomic import OutputExistsError, atomic_directory, write_text_atomic
 
 _REF = re.compile(r"^(?P<ns>[A-Za-z0-9_.\-]+)/(?P<name>[A-Za-z0-9_.+\-]+)(@(?P<ver>\d+))?$")
 MANIFEST = "MANIFEST.json"
@@ -371,18 +371,11 @@ class ZooStore:
         text = json.dumps(body, indent=1, sort_keys=True, default=float)
         doc = {**body, "sha256": hashlib.sha256(text.encode()).hexdigest()}
         path = d / f"{eval_id}.json"
-        fd, tmp = tempfile.mkstemp(prefix=f".{eval_id}.", dir=d)
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
-            os.chmod(tmp, 0o644)  # a shared zoo is read by others
-            os.link(tmp, path)  # atomic, and fails if that evaluation exists
-        except FileExistsError:
+        try:  # linked into place: atomic, and fails if that evaluation exists
+            write_text_atomic(path, json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
+        except OutputExistsError:
             raise ZooError(f"{entry.ref} already has an evaluation {eval_id!r} ({path}); evaluations are never "
                            "replaced") from None
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         return path
 
     def evaluations(self, entry: ZooEntry) -> list[dict]:
