@@ -7,14 +7,14 @@ lowest held-out loss is kept. It is frozen during the edit and discarded afterwa
 
 from __future__ import annotations
 
-import copy
+import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..progress import progress_bar
+from ..training.fine_tune import fine_tune
 
 
 class ModeClassifier(nn.Module):
@@ -56,38 +56,38 @@ def train_classifier(x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.
                      num_modes: int, *, hidden: int = 256, blocks: int = 3, lr: float = 3e-4,
                      weight_decay: float = 1e-2, batch_size: int = 256, max_epochs: int = 60, patience: int = 8,
                      seed: int = 0) -> ClassifierResult:
-    """Supervised mode classification on cached features; selects the epoch with the lowest held-out loss."""
+    """Supervised mode classification on cached features; selects the epoch with the lowest held-out loss.
+
+    An epoch is one fresh permutation of the training set in batches of ``batch_size``; the held-out loss is
+    checked after each, and training stops after ``patience`` epochs in a row without a new best."""
+    if not len(x_train):
+        raise ValueError("the mode classifier has no training features")
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     clf = ModeClassifier(x_train.shape[1], num_modes, hidden, blocks)
-    opt = torch.optim.AdamW(clf.parameters(), lr=lr, weight_decay=weight_decay)
-    best = (float("inf"), -1, None)
-    history = []
-    bad_epochs = 0
-    with progress_bar(total=max_epochs, description="mode classifier") as bar:
-        for epoch in range(max_epochs):
+    per_epoch = math.ceil(len(x_train) / batch_size)
+    perm = None
+
+    def train_step(step: int) -> torch.Tensor:
+        nonlocal perm
+        i = (step - 1) % per_epoch
+        if i == 0:  # an epoch starts: its permutation is drawn before its batches
             clf.train()
             perm = torch.randperm(len(x_train), generator=gen)
-            for i in range(0, len(perm), batch_size):
-                idx = perm[i:i + batch_size]
-                loss = F.cross_entropy(clf(x_train[idx]), y_train[idx])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-            vl, va = _evaluate(clf, x_val, y_val)
-            history.append({"epoch": epoch, "val_loss": vl, "val_accuracy": va})
-            bar.advance(1)
-            if vl < best[0]:
-                best = (vl, epoch, copy.deepcopy(clf.state_dict()))
-                bad_epochs = 0
-            else:
-                bad_epochs += 1
-                if bad_epochs >= patience:
-                    break
-    clf.load_state_dict(best[2])
+        idx = perm[i * batch_size:(i + 1) * batch_size]
+        return F.cross_entropy(clf(x_train[idx]), y_train[idx])
+
+    def held_out():
+        vl, va = _evaluate(clf, x_val, y_val)
+        return vl, {"val_accuracy": va}
+
+    r = fine_tune(clf, train_step, held_out, steps=max_epochs * per_epoch, val_every=per_epoch, lr=lr,
+                  weight_decay=weight_decay, patience=patience, description="mode classifier")
+    history = [{"epoch": h["step"] // per_epoch - 1, "val_loss": h["val_loss"], "val_accuracy": h["val_accuracy"]}
+               for h in r.history]
     clf.eval()
     for p in clf.parameters():
         p.requires_grad_(False)
     vl, va = _evaluate(clf, x_val, y_val)
     _, ta = _evaluate(clf, x_train, y_train)
-    return ClassifierResult(clf, best[1], vl, va, ta, history)
+    return ClassifierResult(clf, r.best_step // per_epoch - 1, vl, va, ta, history)

@@ -10,15 +10,13 @@ policy: the result has exactly the base policy's modules and inference path.
 from __future__ import annotations
 
 import copy
-import time
 from dataclasses import dataclass, field
 
 import torch
-from diffusers.training_utils import EMAModel
 
 from ..data.windows import Windows
 from ..plugin_api.interfaces import FeatureExtractor, Policy
-from ..progress import progress_bar
+from ..training.fine_tune import fine_tune
 from .losses import ObjectiveTerms, more_objective, source_gate, subset_redirect_loss
 
 
@@ -76,9 +74,6 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     for p in classifier.parameters():
         p.requires_grad_(False)
     params = [p for p in policy.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=s.lr, weight_decay=s.weight_decay)
-    # optional EMA of the edited weights (as in the backbones' training recipe): checkpoints are the EMA weights
-    ema = EMAModel(params, decay=s.ema) if s.ema else None
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
 
@@ -87,58 +82,28 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     vdes = des_val.batch(torch.arange(len(des_val))) if len(des_val) else None
     vund = undes_val.batch(torch.arange(len(undes_val))) if len(undes_val) else None
 
-    def held_out() -> ObjectiveTerms:
+    def train_step(step: int):
+        des = des_train.batch(torch.randint(0, len(des_train), (s.batch_size,), generator=gen)) \
+            if len(des_train) else None
+        und = undes_train.batch(torch.randint(0, len(undes_train), (s.batch_size,), generator=gen)) \
+            if len(undes_train) else None
+        t = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen)
+        return t.total, {"retain": t.retain, "redirect": t.redirect, "gate": t.gate_fraction}
+
+    def held_out():
         policy.eval()
         with torch.no_grad():
-            terms = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
-                                       generator=torch.Generator().manual_seed(10_000 + seed))
+            v = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
+                                   generator=torch.Generator().manual_seed(10_000 + seed))
         policy.train()
-        return terms
+        return float(v.total), {"val_retain": float(v.retain), "val_redirect": float(v.redirect),
+                                "val_gate": v.gate_fraction}
 
-    def snapshot() -> dict:
-        if ema is None:
-            return copy.deepcopy(policy.state_dict())
-        ema.store(params)
-        ema.copy_to(params)
-        state = copy.deepcopy(policy.state_dict())
-        ema.restore(params)
-        return state
-
-    t0 = time.time()
-    v = held_out()
-    # the base policy (step 0) is reported but is not a candidate: the result is always an edited checkpoint
-    best_loss, best_step, best_state = float("inf"), 0, None
-    history = [{"step": 0, "val_loss": float(v.total), "val_retain": float(v.retain),
-                "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}]
-    with progress_bar(total=s.steps, description=description) as bar:
-        for step in range(1, s.steps + 1):
-            des = des_train.batch(torch.randint(0, len(des_train), (s.batch_size,), generator=gen)) \
-                if len(des_train) else None
-            und = undes_train.batch(torch.randint(0, len(undes_train), (s.batch_size,), generator=gen)) \
-                if len(undes_train) else None
-            terms = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen)
-            opt.zero_grad(set_to_none=True)
-            terms.total.backward()
-            opt.step()
-            if ema is not None:
-                ema.step(params)
-            bar.advance(1)
-            if step % s.val_every == 0 or step == s.steps:
-                if ema is not None:
-                    ema.store(params)
-                    ema.copy_to(params)
-                v = held_out()
-                if ema is not None:
-                    ema.restore(params)
-                history.append({"step": step, "loss": float(terms.total.detach()), "retain": float(terms.retain.detach()),
-                                "redirect": float(terms.redirect.detach()), "gate": terms.gate_fraction,
-                                "val_loss": float(v.total), "val_retain": float(v.retain),
-                                "val_redirect": float(v.redirect), "val_gate": v.gate_fraction})
-                if float(v.total) < best_loss:
-                    best_loss, best_step = float(v.total), step
-                    best_state = snapshot()
-    policy.load_state_dict(best_state)
+    # the base policy (step 0) is reported but is not a candidate: the result is always an edited checkpoint;
+    # with EMA on (as in the backbones' training recipe) the checkpoints are the EMA weights
+    r = fine_tune(policy, train_step, held_out, steps=s.steps, val_every=s.val_every, params=params, lr=s.lr,
+                  weight_decay=s.weight_decay, ema_decay=s.ema, eval_at_start=True, description=description)
     for p in policy.parameters():
         p.requires_grad_(True)
     policy.eval()
-    return EditResult(policy, best_step, best_loss, history, time.time() - t0)
+    return EditResult(policy, r.best_step, r.best_value, r.history, r.wall_s)
