@@ -20,7 +20,6 @@ whose ``bc_loss`` is a per-sample denoising / flow-matching error works.
 from __future__ import annotations
 
 import copy
-import time
 from typing import Literal
 
 import torch
@@ -29,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from more_framework.data.windows import Windows
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.progress import progress_bar
+from more_framework.training.fine_tune import fine_tune
 
 
 def cpl_loss(score_pos: torch.Tensor, score_neg: torch.Tensor, bias: float = 1.0) -> torch.Tensor:
@@ -169,8 +168,6 @@ class CPLMethod(EditMethod):
         editable = {id(p) for p in policy.editable_parameters()}
         for p in policy.parameters():
             p.requires_grad_(id(p) in editable)
-        opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr,
-                                weight_decay=self.weight_decay)
         gen = torch.Generator().manual_seed(seed)
         vgen = torch.Generator().manual_seed(20_000 + seed)
         vpos = des_va.batch(sample_segments(des_va, self.val_pairs, self.segment_length, vgen).flatten())
@@ -182,31 +179,19 @@ class CPLMethod(EditMethod):
                 loss, acc = self._loss(policy, ref, vpos, vneg, torch.Generator().manual_seed(30_000 + seed),
                                        self.val_pairs)
             policy.train()
-            return float(loss), acc
+            return float(loss), {"val_accuracy": acc}
 
-        t0 = time.time()
-        v, a = held_out()
-        history = [{"step": 0, "val_loss": v, "val_accuracy": a}]
-        best = (float("inf"), 0, None)
-        with progress_bar(total=steps, description=f"CPL -> {'+'.join(target)} (seed {seed})") as bar:
-            for step in range(1, steps + 1):
-                pos = des_tr.batch(sample_segments(des_tr, self.pairs, self.segment_length, gen).flatten())
-                neg = und_tr.batch(sample_segments(und_tr, self.pairs, self.segment_length, gen).flatten())
-                loss, acc = self._loss(policy, ref, pos, neg, gen, self.pairs)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                bar.advance(1)
-                if step % self.val_every == 0 or step == steps:
-                    v, a = held_out()
-                    history.append({"step": step, "loss": float(loss.detach()), "accuracy": acc, "val_loss": v,
-                                    "val_accuracy": a})
-                    if v < best[0]:
-                        best = (v, step, copy.deepcopy(policy.state_dict()))
-        policy.load_state_dict(best[2])
+        def train_step(step: int):
+            pos = des_tr.batch(sample_segments(des_tr, self.pairs, self.segment_length, gen).flatten())
+            neg = und_tr.batch(sample_segments(und_tr, self.pairs, self.segment_length, gen).flatten())
+            loss, acc = self._loss(policy, ref, pos, neg, gen, self.pairs)
+            return loss, {"accuracy": acc}
+
+        r = fine_tune(policy, train_step, held_out, steps=steps, val_every=self.val_every, lr=lr,
+                      weight_decay=self.weight_decay, eval_at_start=True,
+                      description=f"CPL -> {'+'.join(target)} (seed {seed})")
         for p in policy.parameters():
             p.requires_grad_(True)
         policy.eval()
-        return MethodOutput(policy, {"best_step": best[1], "best_val_loss": best[0], "history": history,
-                                     "alpha": self.alpha, "bias": self.bias, "bc_coeff": self.bc_coeff},
-                            time.time() - t0)
+        return MethodOutput(policy, {"best_step": r.best_step, "best_val_loss": r.best_value, "history": r.history,
+                                     "alpha": self.alpha, "bias": self.bias, "bc_coeff": self.bc_coeff}, r.wall_s)

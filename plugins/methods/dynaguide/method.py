@@ -15,14 +15,13 @@ several times the base policy's inference (the paper measures 8.47x on Push-Wall
 
 from __future__ import annotations
 
-import copy
 import time
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
-from more_framework.progress import progress_bar
+from more_framework.training.fine_tune import fine_tune
 
 from .ddim import DDIMGuidance
 from .dynamics import DynamicsModel
@@ -126,31 +125,26 @@ class DynaGuideMethod(EditMethod):
             a_va = guide.clean_actions(base, va.action)
             y_va = self._targets(ctx, va)
         model = DynamicsModel(c_tr.shape[1], a_tr[0].numel(), y_tr.shape[1], self.hidden, self.layers)
-        opt = torch.optim.AdamW(model.parameters(), lr=self.lr)
         vgen = torch.Generator().manual_seed(seed + 1)
         a_va_noisy = self._noisy(guide, base, a_va, vgen)
-        best = (float("inf"), None)
-        t0 = time.time()
-        with progress_bar(total=self.train_steps, description=f"DynaGuide dynamics model (seed {seed})") as bar:
-            for step in range(1, self.train_steps + 1):
-                idx = torch.randint(0, len(a_tr), (self.batch_size,), generator=gen)
-                pred = model(c_tr[idx], self._noisy(guide, base, a_tr[idx], gen))
-                loss = ((pred - y_tr[idx]) ** 2).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                bar.advance(1)
-                if step % 100 == 0 or step == self.train_steps:
-                    with torch.no_grad():
-                        vl = float(((model(c_va, a_va_noisy) - y_va) ** 2).mean())
-                    if vl < best[0]:
-                        best = (vl, copy.deepcopy(model.state_dict()))
-        model.load_state_dict(best[1])
+
+        def train_step(step: int) -> torch.Tensor:
+            idx = torch.randint(0, len(a_tr), (self.batch_size,), generator=gen)
+            pred = model(c_tr[idx], self._noisy(guide, base, a_tr[idx], gen))
+            return ((pred - y_tr[idx]) ** 2).mean()
+
+        def held_out() -> float:
+            with torch.no_grad():
+                return float(((model(c_va, a_va_noisy) - y_va) ** 2).mean())
+
+        # AdamW's default weight decay (1e-2), as the dynamics model has always been trained
+        r = fine_tune(model, train_step, held_out, steps=self.train_steps, val_every=100, lr=self.lr,
+                      weight_decay=1e-2, description=f"DynaGuide dynamics model (seed {seed})")
         model.eval()
         for p in model.parameters():
             p.requires_grad_(False)
         self._models[seed] = model
-        return {"dynamics_val_mse": best[0], "dynamics_train_s": time.time() - t0}
+        return {"dynamics_val_mse": r.best_value, "dynamics_train_s": r.wall_s}
 
     def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
         t0 = time.time()
