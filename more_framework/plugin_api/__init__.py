@@ -53,6 +53,8 @@ _LAZY = {
     # training from scratch (what `more train` runs) and MoRE's own steps
     "TrainRecipe": "more_framework.training.trainer",
     "train_policy": "more_framework.training.trainer",
+    "fine_tune": "more_framework.training.fine_tune",
+    "FineTuneResult": "more_framework.training.fine_tune",
     "fit_mode_classifier": "more_framework.method.more",
     "edit_policy": "more_framework.method.more",
     # checkpoint inspection without loading weights
