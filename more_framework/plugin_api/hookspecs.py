@@ -9,7 +9,9 @@ group in their package metadata::
 
 Each ``more_register_*`` hook returns a list of classes implementing the matching interface of
 :mod:`more_framework.plugin_api.interfaces`. A class's ``name`` attribute is the name specs use; it is
-constructed with the spec's ``options`` mapping as keyword arguments.
+constructed with the spec's ``options`` mapping as keyword arguments. The exception is
+``more_register_sampler_guidance``: its classes (:mod:`more_framework.plugin_api.guidance`) are keyed by the
+backbone they guide and constructed once, without arguments.
 """
 
 from __future__ import annotations
@@ -65,3 +67,15 @@ def more_register_methods() -> list[type]:
     wrapper that changes inference). ``more`` (MoRE) is the default; the baselines register the same way. A method
     may declare the model of its options (``options_model``) and the spec sections it owns (``spec_sections``), and
     contribute its part of the report (``settings``, ``report_section``); docs/plugins.md."""
+
+
+@hookspec
+def more_register_sampler_guidance() -> list[type]:
+    """Sampler-guidance classes (subclasses of :class:`~more_framework.plugin_api.guidance.SamplerGuidance`), one
+    per backbone, named by their ``backbone`` attribute rather than a ``name``.
+
+    A guidance tells a method that steers the sampler (``dynaguide``) how to read a backbone's policies
+    (observation embedding, action space and its noising, final state) and builds the guided policy. It is
+    constructed once, without arguments. A backbone's own package usually registers it; the ``dynaguide`` method
+    works on exactly the backbones that have one. Two registrations for one backbone are refused (both, with the
+    two providers named) until one is uninstalled."""

@@ -10,6 +10,7 @@ from functools import lru_cache
 import pluggy
 
 from . import hookspecs
+from .guidance import SamplerGuidance
 from .interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Task
 
 #: plugin kind -> (hook name, interface the registered classes must implement)
@@ -19,7 +20,10 @@ KINDS: dict[str, tuple[str, type]] = {
     "feature_extractor": ("more_register_feature_extractors", FeatureExtractor),
     "labeler": ("more_register_labelers", Labeler),
     "method": ("more_register_methods", EditMethod),
+    "sampler_guidance": ("more_register_sampler_guidance", SamplerGuidance),
 }
+#: the attribute a kind's classes are keyed by (``name`` unless listed): a sampler guidance by its backbone
+KEY_ATTRIBUTE: dict[str, str] = {"sampler_guidance": "backbone"}
 
 
 class PluginError(LookupError):
@@ -60,7 +64,9 @@ class Registry:
 
     A plugin that fails to import, has a hook with a wrong signature, or returns something that is not a plugin
     class is *contained*: it is listed in :attr:`broken` with a one-line reason, and every other plugin works. A
-    spec that names a plugin which is not available is told which packages are broken, and why."""
+    spec that names a plugin which is not available is told which packages are broken, and why. Sampler guidance
+    (:meth:`guidance`) is keyed by backbone: two packages registering it for one backbone are both refused and
+    listed as broken, naming each other, so that which one is used never depends on the order packages load in."""
 
     def __init__(self, load_entry_points: bool = True, extra_plugins: list | None = None):
         self.pm = pluggy.PluginManager(hookspecs.PROJECT)
@@ -72,6 +78,10 @@ class Registry:
         for p in extra_plugins or []:
             self._register(p, None, getattr(p, "__name__", type(p).__name__), ("", ""))
         self._by_kind: dict[str, dict[str, PluginInfo]] = {}
+        #: backbone -> the sampler guidance registered for it, constructed once
+        self._guidance: dict[str, SamplerGuidance] = {}
+        #: backbone -> why it has no usable sampler guidance although some was registered (clashing packages)
+        self._guidance_refused: dict[str, str] = {}
         self._collect()
 
     def _load_entry_points(self) -> None:
@@ -106,6 +116,8 @@ class Registry:
     def _collect(self) -> None:
         for kind, (hook_name, iface) in KINDS.items():
             found: dict[str, PluginInfo] = {}
+            clashes: dict[str, list[PluginInfo]] = {}
+            key = KEY_ATTRIBUTE.get(kind, "name")
             hook = getattr(self.pm.hook, hook_name)
             for impl in hook.get_hookimpls():
                 provider, version = self._provider(impl.plugin)
@@ -119,17 +131,45 @@ class Registry:
                     if problem:
                         self.broken.append(BrokenPlugin(f"{provider}: {hook_name}()", provider, version, problem))
                         continue
-                    found[cls.name] = PluginInfo(kind, cls.name, cls, provider, version)
+                    name = getattr(cls, key)
+                    info = PluginInfo(kind, name, cls, provider, version)
+                    if name in found and found[name].cls is not cls:  # two guidances for one backbone
+                        clashes.setdefault(name, [found[name]]).append(info)
+                        continue
+                    found[name] = info
+            for name, infos in clashes.items():  # refused, both: which one wins must not depend on load order
+                del found[name]
+                two = len(infos) == 2
+                reason = (f"{'two' if two else len(infos)} plugins register sampler guidance for backbone {name!r}: "
+                          + " and ".join(f"{i.provider} ({i.cls.__qualname__})" for i in infos)
+                          + f"; uninstall {'one' if two else 'all but one'} of them")
+                self._guidance_refused[name] = reason
+                self.broken.append(BrokenPlugin(f"{hook_name}() for backbone {name!r}",
+                                                ", ".join(i.provider for i in infos), "", reason))
             self._by_kind[kind] = found
+        self._construct_guidance()
+
+    def _construct_guidance(self) -> None:
+        hook_name = KINDS["sampler_guidance"][0]
+        for backbone, info in list(self._by_kind["sampler_guidance"].items()):
+            try:
+                self._guidance[backbone] = info.cls()
+            except Exception as e:  # an abstract method left out, a constructor that needs arguments
+                del self._by_kind["sampler_guidance"][backbone]
+                self.broken.append(BrokenPlugin(f"{info.provider}: {hook_name}()", info.provider, info.version,
+                                                f"{info.cls.__qualname__}() failed: {_one_line(e)}"))
 
     @staticmethod
     def _check_class(cls, iface: type, hook_name: str, kind: str, found: dict, provider: str) -> str | None:
         """Why ``cls`` cannot be registered (None if it can)."""
         if not (isinstance(cls, type) and issubclass(cls, iface)):
             return f"{hook_name} returned {cls!r}, which is not a subclass of {iface.__module__}.{iface.__name__}"
-        name = getattr(cls, "name", None)
+        key = KEY_ATTRIBUTE.get(kind, "name")
+        name = getattr(cls, key, None)
         if not name:
-            return f"{cls.__name__} has no 'name'"
+            return f"{cls.__name__} has no {key!r}"
+        if kind == "sampler_guidance":
+            return None  # two for one backbone: both refused (Registry._collect)
         if name in found and found[name].cls is not cls:
             return f"two {kind} plugins are called {name!r}: {found[name].provider} and {provider}"
         if kind == "method":
@@ -163,6 +203,31 @@ class Registry:
                 msg += "; broken plugins (not loaded): " + "; ".join(
                     f"{b.provider} ({b.source}): {b.reason}" for b in self.broken)
             raise PluginError(msg) from None
+
+    def guidance(self, backbone: str) -> SamplerGuidance:
+        """The sampler guidance registered for ``backbone`` (``more_register_sampler_guidance``); a PluginError
+        saying why there is none (:meth:`guidance_problem`)."""
+        problem = self.guidance_problem(backbone)
+        if problem:
+            raise PluginError(f"backbone {backbone!r}: {problem}")
+        return self._guidance[backbone]
+
+    def guidance_problem(self, backbone: str) -> str | None:
+        """Why ``backbone`` has no usable sampler guidance, one line (``None`` if it has one): the packages whose
+        registrations for it clash, or that none is registered, with the backbones that have one and any sampler
+        guidance that could not be registered."""
+        if backbone in self._guidance:
+            return None
+        if backbone in self._guidance_refused:
+            return self._guidance_refused[backbone]
+        hook_name = KINDS["sampler_guidance"][0]
+        msg = ("no sampler guidance is registered for it; backbones with sampler guidance: "
+               f"{', '.join(self.names('sampler_guidance')) or 'none'}; a backbone's package registers its own "
+               f"through the {hook_name} hook, docs/plugins.md")
+        broken = [b for b in self.broken if hook_name in b.source]
+        if broken:
+            msg += "; broken sampler guidance (not loaded): " + "; ".join(f"{b.provider}: {b.reason}" for b in broken)
+        return msg
 
     def create(self, kind: str, name: str, options: dict | None = None):
         info = self.get(kind, name)

@@ -1,4 +1,5 @@
-"""DynaGuide's dynamics model and guidance metric (backbone-independent).
+"""DynaGuide's dynamics model and guidance metric (backbone-independent; the metric is defined in
+:mod:`more_framework.plugin_api.guidance` and re-exported here).
 
 The model maps an observation embedding ``c_t`` and a (possibly noisy) normalised action chunk to the episode's
 predicted final state; the metric scores a prediction by its log-sum-exp similarity to desired-mode final states
@@ -8,6 +9,11 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+
+# the metric and its gradient are part of the plugin API (a third-party SamplerGuidance's sampler uses them)
+from more_framework.plugin_api.guidance import guidance_metric, metric_gradient
+
+__all__ = ["DynamicsModel", "guidance_metric", "metric_gradient"]
 
 
 class DynamicsModel(nn.Module):
@@ -24,21 +30,3 @@ class DynamicsModel(nn.Module):
 
     def forward(self, cond: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([cond, action.flatten(1)], dim=-1))
-
-
-def guidance_metric(pred: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor | None, alpha: float) -> torch.Tensor:
-    """Per-sample ``logsumexp(-d(pred, pos)/alpha) - logsumexp(-d(pred, neg)/alpha)`` (Euclidean distances)."""
-    g = torch.logsumexp(-torch.cdist(pred, pos) / alpha, dim=1)
-    if neg is not None and len(neg):
-        g = g - torch.logsumexp(-torch.cdist(pred, neg) / alpha, dim=1)
-    return g
-
-
-def metric_gradient(dynamics: DynamicsModel, cond: torch.Tensor, x: torch.Tensor, pos: torch.Tensor,
-                    neg: torch.Tensor | None, alpha: float) -> torch.Tensor:
-    """``grad_x G(h(cond, x))`` for a batch of action chunks ``x`` (the dynamics model stays frozen)."""
-    with torch.enable_grad():
-        x = x.detach().requires_grad_(True)
-        g = guidance_metric(dynamics(cond, x), pos, neg, alpha)
-        (grad,) = torch.autograd.grad(g.sum(), x)
-    return grad
