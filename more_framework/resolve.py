@@ -66,6 +66,8 @@ class Resolved:
     #: the base checkpoint's fingerprint: its manifest's sha256 (zoo entry, or a directory with a manifest), or
     #: the digest computed over a directory's files when it has none (:func:`directory_digest`)
     base_digest: str | None = None
+    #: the plugin registry the spec was resolved with (methods read it through ``MethodContext.registry``)
+    registry: Registry | None = None
 
     @property
     def base_ref(self) -> str:
@@ -260,12 +262,14 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir() and spec.data.generate is None:
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "
                                  f"`more demos {task.name} --out {spec.data.dataset}`"])
-    return Resolved(spec, task, backbone, extractor, labeler, method, zoo, ckpt.entry, ckpt.path, ckpt.digest)
+    return Resolved(spec, task, backbone, extractor, labeler, method, zoo, ckpt.entry, ckpt.path, ckpt.digest,
+                    registry)
 
 
 def create_method(registry: Registry, backbone: str, name: str, options: dict, source: str = "<spec>",
                   field: str = "method.name", options_field: str = "method.options") -> EditMethod:
-    """An edit-method plugin, refused if it does not work with ``backbone``. A method with an ``options_model``
+    """An edit-method plugin, refused if it does not work with ``backbone`` (its ``backbone_problem``, given the
+    installed plugins: ``supported_backbones`` by default). A method with an ``options_model``
     has its options validated by it first (a SpecError naming ``options_field.KEY``, the value and what is
     allowed); the options given are passed on as validated."""
     try:
@@ -277,7 +281,7 @@ def create_method(registry: Registry, backbone: str, name: str, options: dict, s
         valid = validate_model(dict(options or {}), model, source, prefix=options_field)
         options = valid.model_dump(include=set(valid.model_fields_set))
     method = _plugin(registry, "method", name, options, field, source)
-    if method.supported_backbones and backbone not in method.supported_backbones:
-        raise SpecError(source, [f"{field}: method {name!r} does not support backbone {backbone!r} "
-                                 f"(it supports: {', '.join(method.supported_backbones)})"])
+    problem = method.backbone_problem(backbone, registry)
+    if problem:
+        raise SpecError(source, [f"{field}: method {name!r} does not support backbone {backbone!r} ({problem})"])
     return method

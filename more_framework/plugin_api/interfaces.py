@@ -150,7 +150,8 @@ class EditMethod(ABC):
     ``classifier``). Both are validated like the rest of the spec, with the same one-screen errors. It contributes
     its part of the report through :meth:`settings` and :meth:`report_section`. All four are optional: a method
     written before they existed (options checked by its constructor alone, no sections, the default report
-    section) works unchanged."""
+    section) works unchanged. Which backbones it works with is :attr:`supported_backbones`, or, when that depends on
+    what else is installed (DynaGuide needs the backbone's sampler guidance), :meth:`backbone_problem`."""
 
     name: ClassVar[str]
     #: ``"edited"``: weights change, inference path unchanged; ``"steered"``: inference itself changes
@@ -158,7 +159,7 @@ class EditMethod(ABC):
     #: the ``kind`` of the zoo entries its policies are published as (``"edited"``, or ``"filtered_retrain"`` for
     #: a policy trained anew rather than edited)
     publish_kind: ClassVar[str] = "edited"
-    #: backbones it works with; empty means any backbone
+    #: backbones it works with; empty means any backbone (read by the default :meth:`backbone_problem`)
     supported_backbones: ClassVar[tuple[str, ...]] = ()
     #: the pydantic model of its options (``method.options`` in a spec, ``-o NAME.KEY=VALUE`` for ``more
     #: compare``): one field per keyword argument of the constructor, with the method's defaults. The options are
@@ -178,6 +179,15 @@ class EditMethod(ABC):
             self.options = self.options_model(**options)
         elif options:
             raise TypeError(f"{type(self).__name__} takes no options (got {', '.join(sorted(options))})")
+
+    def backbone_problem(self, backbone: str, registry) -> str | None:
+        """Why the method cannot run on ``backbone`` with the installed plugins (``registry``, a
+        :class:`~more_framework.plugin_api.manager.Registry`), as a phrase for the spec error (``method 'NAME'
+        does not support backbone 'B' (PHRASE)``); ``None`` if it can. Checked when a spec is resolved (and for
+        every method ``more compare`` runs), before any work. The default reads :attr:`supported_backbones`."""
+        if self.supported_backbones and backbone not in self.supported_backbones:
+            return f"it supports: {', '.join(self.supported_backbones)}"
+        return None
 
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
         """Target-independent work for one training seed; returns information for the report."""
@@ -208,7 +218,8 @@ class EditMethod(ABC):
 
 
 class MethodContext:
-    """What a method may use: the resolved spec and plugins, the base policy and the labeled editing data."""
+    """What a method may use: the resolved spec and plugins, the registry they were resolved from, the base policy
+    and the labeled editing data."""
 
     def __init__(self, resolved, base: Policy, data, spec_dict: dict):
         self.resolved = resolved
@@ -219,6 +230,17 @@ class MethodContext:
         self.base = base
         self.data = data
         self.spec_dict = spec_dict
+
+    @property
+    def registry(self):
+        """The :class:`~more_framework.plugin_api.manager.Registry` the spec was resolved with (the installed
+        plugins; :meth:`Registry.guidance` gives a backbone's sampler guidance)."""
+        registry = getattr(self.resolved, "registry", None)
+        if registry is None:
+            from .manager import default_registry
+
+            registry = default_registry()
+        return registry
 
     def section(self, name: str, model: type[BaseModel] | None = None):
         """The spec's section ``name`` as validated by the model of the method that owns it. A spec built without
