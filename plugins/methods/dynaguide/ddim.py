@@ -12,7 +12,7 @@ import copy
 
 import torch
 
-from .guidance import GuidedPolicy, SamplerGuidance
+from more_framework.plugin_api.guidance import GuidedPolicy, SamplerGuidance
 
 
 class DynaGuidePolicy(GuidedPolicy):
@@ -50,8 +50,12 @@ class DynaGuidePolicy(GuidedPolicy):
 
 
 class DDIMGuidance(SamplerGuidance):
-    """Diffusion Policy: ``c_t`` is the policy's own observation encoding, actions are noised by its DDPM forward
-    process, the final state is the normalised observation vector."""
+    """DynaGuide on Diffusion Policy: guided DDIM sampling.
+
+    ``c_t`` is the policy's own observation encoding, actions are noised by its DDPM forward process, the final
+    state is the normalised observation vector."""
+
+    backbone = "diffusion_policy"
 
     def condition(self, base, obs):
         return base.condition(obs)

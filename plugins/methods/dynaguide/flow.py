@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .guidance import GuidedPolicy, SamplerGuidance
+from more_framework.plugin_api.guidance import GuidedPolicy, SamplerGuidance
 
 
 def _mean_feature(hidden: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
@@ -56,8 +56,12 @@ class FlowDynaGuidePolicy(GuidedPolicy):
 
 
 class FlowGuidance(SamplerGuidance):
-    """π0.5: ``c_t`` is the mean prefix feature, actions (real dimensions, normalised) are noised along the flow
-    path at ``t ~ U(0, 1)``, the final state is the normalised proprioceptive state."""
+    """DynaGuide on π0.5: guided Euler (flow-matching) sampling.
+
+    ``c_t`` is the mean prefix feature, actions (real dimensions, normalised) are noised along the flow path at
+    ``t ~ U(0, 1)``, the final state is the normalised proprioceptive state."""
+
+    backbone = "pi05"
 
     def condition(self, base, obs):
         return base.prefix_features(obs)

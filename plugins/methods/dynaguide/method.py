@@ -7,7 +7,10 @@
 * Guidance metric: ``G(a) = logsumexp_i(-||h - g+_i|| / alpha) - logsumexp_j(-||h - g-_j|| / alpha)`` over the final
   states of desired-mode (``g+``) and undesired-mode (``g-``) episodes.
 * Sampling follows ``grad_a G`` several times per denoising step: DDIM for the Diffusion Policy (:mod:`.ddim`),
-  Euler flow matching for π0.5 (:mod:`.flow`).
+  Euler flow matching for π0.5 (:mod:`.flow`). How a backbone is read and its sampler guided is its
+  :class:`~more_framework.plugin_api.guidance.SamplerGuidance`, registered through the
+  ``more_register_sampler_guidance`` hook (the two built-in ones by ``plugins/methods/plugin.py``); DynaGuide
+  works on exactly the backbones that have one.
 
 The result is a *steered* policy: a wrapper whose ``predict_action_chunk`` runs the guided sampler, so it costs
 several times the base policy's inference (the paper measures 8.47x on Push-Wall); it is not published to the zoo.
@@ -21,16 +24,11 @@ import time
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from more_framework.plugin_api.guidance import SamplerGuidance
 from more_framework.plugin_api.interfaces import EditMethod, MethodContext, MethodOutput
 from more_framework.progress import progress_bar
 
-from .ddim import DDIMGuidance
 from .dynamics import DynamicsModel
-from .flow import FlowGuidance
-from .guidance import SamplerGuidance
-
-#: backbone name -> how DynaGuide reads it and guides its sampler
-GUIDANCE: dict[str, SamplerGuidance] = {"diffusion_policy": DDIMGuidance(), "pi05": FlowGuidance()}
 
 
 def _in_batches(fn, obs: dict, batch: int = 256) -> torch.Tensor:
@@ -62,7 +60,6 @@ class DynaGuideMethod(EditMethod):
 
     name = "dynaguide"
     kind = "steered"
-    supported_backbones = tuple(GUIDANCE)
     options_model = DynaGuideOptions
 
     def __init__(self, **options):
@@ -90,10 +87,14 @@ class DynaGuideMethod(EditMethod):
                          f"{ps.edit.get('negatives')} |")
         return L + [""]
 
+    def backbone_problem(self, backbone: str, registry) -> str | None:
+        """DynaGuide runs on a backbone that has sampler guidance registered (``more_register_sampler_guidance``)."""
+        return registry.guidance_problem(backbone)
+
     # ------------------------------------------------------------------------------------------- dynamics
     @staticmethod
     def _guidance(ctx: MethodContext) -> SamplerGuidance:
-        return GUIDANCE[ctx.backbone.name]
+        return ctx.registry.guidance(ctx.backbone.name)
 
     def _final_states(self, ctx: MethodContext, episodes: list[int]) -> torch.Tensor:
         guide, finals = self._guidance(ctx), []
