@@ -18,6 +18,7 @@ import importlib
 
 from ..report.model import RunReport  # what EditMethod.report_section is given
 from .config import PolicyConfig
+from .guidance import GuidedPolicy, SamplerGuidance, guidance_metric, metric_gradient
 from .hookspecs import hookimpl, hookspec
 from .interfaces import (
     Backbone,
@@ -86,5 +87,8 @@ __all__ = [
     "Backbone", "EditMethod", "FeatureExtractor", "Labeler", "MethodContext", "MethodOutput", "Policy", "Task",
     "PolicyConfig", "RangeNormalizer", "MeanStdNormalizer", "vector_observation",
     "PluginError", "PluginInfo", "Registry", "RunReport", "default_registry",
+    "SamplerGuidance", "GuidedPolicy", "guidance_metric", "metric_gradient",
     *_LAZY,
 ]
+__all__ = ["hookimpl", "hookspec", "Backbone", "EditMethod", "MethodContext", "MethodOutput", "FeatureExtractor", "Labeler", "Policy", "Task", "PluginError",
+           "PluginInfo", "Registry", "RunReport", "default_registry", "SamplerGuidance", "GuidedPolicy"]
