@@ -34,8 +34,7 @@ class GradientStepPolicy(GuidedPolicy):
             x = x + self.scale * self.guidance_grad(cond, x)
         if self.calls is not None:
             self.calls["guided_chunks"] += 1
-        s = b.n_obs_steps - 1
-        return (x * b.act_std + b.act_mean)[:, s: s + b.n_action_steps]
+        return b.executed_chunk(b.action_normalizer.unnormalize(x))
 
 
 class MLPGuidance(SamplerGuidance):
@@ -54,7 +53,7 @@ class MLPGuidance(SamplerGuidance):
 
     def clean_actions(self, base, action):
         self.calls["clean_actions"] += 1
-        return (action.float() - base.act_mean) / base.act_std
+        return base.action_normalizer.normalize(action.float())
 
     def noised(self, base, x0, generator):
         self.calls["noised"] += 1
@@ -64,7 +63,7 @@ class MLPGuidance(SamplerGuidance):
     def final_state(self, base, obs):
         self.calls["final_state"] += 1
         x = torch.cat([obs[k][:, -1].float() for k in base.config.obs_keys], dim=-1)
-        return (x - base.obs_mean) / base.obs_std
+        return base.obs_normalizer.normalize(x)
 
     def steer(self, base, dynamics, pos, neg, scale, alpha, iterations):
         self.calls["steer"] += 1
