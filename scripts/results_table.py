@@ -435,6 +435,56 @@ def zoo_block() -> str:
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
 
 
+def _command_of(prov: dict) -> str:
+    """The command that made an entry, from its provenance (``more ...`` without the interpreter's path)."""
+    argv = list((prov.get("environment") or {}).get("argv") or [])
+    if not argv:
+        return ""
+    argv[0] = Path(argv[0]).name
+    return "`" + " ".join(argv) + "`"
+
+
+def _parameters(entry) -> str:
+    """The entry's parameter count from its safetensors headers (no weights read)."""
+    from more_framework.inspect import read_safetensors_header
+
+    n = 0
+    for f in sorted(entry.path.glob("*.safetensors")):
+        n += sum(t.numel for t in read_safetensors_header(f)[0].values())
+    return f"{n / 1e6:.2f} M" if n else ""
+
+
+def _code_of(prov: dict) -> str:
+    """The commit the entry's provenance names and when its fingerprint was taken."""
+    code = prov.get("code") or {}
+    commit = (code.get("git_commit") or "unknown")[:7]
+    dirty = " (dirty tree)" if code.get("git_dirty") else ""
+    if "files" not in code:  # entries published before fingerprints had one digest per file (and were taken at start)
+        return f"{commit}{dirty} (old format: the commit only)"
+    return f"{commit}{dirty} (at the run's start)"
+
+
+def entries_block() -> str:
+    """Every shipped entry: kind, what it is (its spec's description), size, the command and code that made it,
+    and which of the repository's specs use it, all read from the store and the specs."""
+    from more_framework.zoo.store import ZooStore
+
+    uses: dict[str, list[str]] = {}
+    for spec in sorted((ROOT / "specs").glob("*.yaml")):
+        for line in spec.read_text().splitlines():
+            if line.strip().startswith("checkpoint:") and "zoo:" in line:
+                uses.setdefault(line.split("zoo:", 1)[1].split()[0], []).append(f"`specs/{spec.name}`")
+    lines = ["| reference | kind | what | parameters | made by | code | used by |", "|---|---|---|---|---|---|---|"]
+    for entry in ZooStore(ROOT / "zoo").list():
+        prov = entry.provenance
+        what = ((prov.get("spec") or {}).get("description") or "").replace("|", "/")
+        parent = (prov.get("parent") or {}).get("ref")
+        what += f" (edit of `{parent}`)" if parent else ""
+        lines.append(f"| `{entry.ref}` | {prov.get('kind', '?')} | {what} | {_parameters(entry)} | "
+                     f"{_command_of(prov)} | {_code_of(prov)} | {', '.join(uses.get(entry.ref, [])) or '-'} |")
+    return "\n".join(lines)
+
+
 FAULT_SUITES = ("tests/test_reliability_outputs.py", "tests/test_reliability_checks.py")
 
 
@@ -472,7 +522,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
     results.append(("labeler", "## Learned labeler: agreement with the geometry rule\n\n", labeler_block()))
     return {ROOT / "docs" / "results.md": results,
             ROOT / "README.md": [("readme", "", readme_block())],
-            ROOT / "docs" / "zoo.md": [("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
+            ROOT / "docs" / "zoo.md": [("entries", "", entries_block()),
+                                       ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())]}
 
 
