@@ -70,9 +70,11 @@ def test_existing_specs_and_overrides_load_as_before():
     s = load_spec(SPEC, ["edit.gamma=0.005", "classifier.max_epochs=3", "edit.retain=false"])
     assert (s.edit.gamma, s.classifier.max_epochs, s.edit.retain, s.edit.redirect) == (0.005, 3, False, True)
     d = spec_to_dict(s)
-    # the dump is the one spec.resolved.json, reports and zoo provenance always held, in the same order
+    # the dump is the one spec.resolved.json, reports and zoo provenance always held, in the same order, and the
+    # runtime section (device, dtype, ...) at the end since it exists
     assert list(d) == ["name", "description", "zoo", "modes", "task", "policy", "features", "labeler", "method",
-                       "data", "targets", "classifier", "edit", "eval", "publish", "output_dir", "overwrite", "seed"]
+                       "data", "targets", "classifier", "edit", "eval", "publish", "output_dir", "overwrite", "seed",
+                       "runtime"]
     assert d["edit"]["ema"] is None and d["classifier"]["feature_draws"] == 4
     for path in sorted((ROOT / "specs").glob("*.yaml")):
         load_spec(path)

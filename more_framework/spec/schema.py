@@ -10,6 +10,7 @@ schema`` prints the JSON schema of the whole).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from functools import lru_cache
 from itertools import combinations
@@ -34,6 +35,72 @@ class PolicySection(_Strict):
     checkpoint: str = Field(min_length=1, description="'zoo:<namespace>/<name>[@<version>]' or a directory")
     options: dict[str, Any] = Field(default_factory=dict,
                                     description="backbone constructor options (e.g. pi05: tokenizer_path)")
+
+
+#: what ``runtime.device`` may be
+DEVICE_PATTERN = r"^(cpu|auto|cuda(:\d+)?)$"
+#: the parameter sets every backbone has, besides the groups it declares (``Backbone.trainable_groups``)
+TRAINABLE_BUILTIN = ("editable", "all")
+
+
+class LoraSection(_Strict):
+    """Low-rank adapters (LoRA, through ``peft``) on the ``nn.Linear`` layers of the trainable parts; merged into
+    the weights when the edit ends, so the published checkpoint has exactly the base's tensors."""
+
+    rank: int = Field(default=8, ge=1, le=4096, description="rank r of each adapter")
+    alpha: float | None = Field(default=None, gt=0, description="scale numerator: the update is (alpha / r) B A; "
+                                "default r (scale 1)")
+    target_modules: list[str] | None = Field(
+        default=None, min_length=1, description="module names (or name suffixes, as peft matches them: q_proj, "
+        "self_attn.o_proj) of the nn.Linear layers to adapt; default every nn.Linear of the trainable parts")
+    dropout: float = Field(default=0.0, ge=0, lt=1, description="dropout on the adapters' input")
+
+    @property
+    def scale(self) -> float:
+        return (self.alpha if self.alpha is not None else self.rank) / self.rank
+
+
+class RuntimeSection(_Strict):
+    """Where and how an edit runs: device, dtype, gradient checkpointing, which parameters it may change, LoRA.
+    The defaults are the CPU, float32, every editable parameter, no checkpointing and no LoRA."""
+
+    device: str = Field(default="cpu", description="cpu, cuda, cuda:N, or auto (cuda when there is one)")
+    dtype: Literal["float32", "bfloat16", "float16"] = Field(
+        default="float32", description="dtype of the weights while the edit runs; the edited checkpoint is saved "
+        "in the base checkpoint's own dtype")
+    gradient_checkpointing: bool = Field(default=False, description="recompute activations in the backward pass "
+                                         "(backbones that support it)")
+    trainable: str | list[str] = Field(
+        default="editable", description="what the edit may change: editable (the policy's editable_parameters()), "
+        "all, or groups the backbone names (pi05: vision, projector, llm, action_expert); a list is their union")
+    lora: LoraSection | None = Field(default=None, description="train low-rank adapters instead of the weights")
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v):
+        if not re.match(DEVICE_PATTERN, v):
+            raise ValueError("device must be cpu, cuda, cuda:N (N = 0, 1, ...) or auto")
+        return v
+
+    @field_validator("trainable")
+    @classmethod
+    def _trainable(cls, v):
+        names = [v] if isinstance(v, str) else list(v)
+        if not names or any(not n for n in names):
+            raise ValueError("trainable names at least one group (editable, all, or a group of the backbone)")
+        if len(set(names)) != len(names):
+            raise ValueError(f"trainable lists a group twice: {names}")
+        return v
+
+    @property
+    def trainable_groups(self) -> tuple[str, ...]:
+        return (self.trainable,) if isinstance(self.trainable, str) else tuple(self.trainable)
+
+    @property
+    def is_default(self) -> bool:
+        """The edit runs as it always did: on the CPU in float32, every editable parameter, no LoRA, no
+        checkpointing."""
+        return self == RuntimeSection()
 
 
 class GenerateDemos(_Strict):
@@ -170,6 +237,9 @@ class EditSpec(_Strict):
     overwrite: bool = Field(default=False, description="run even if output_dir holds an earlier run's report or "
                             "spec (they are moved to output_dir/superseded/, nothing is deleted)")
     seed: int = 0
+    # last, so that the dump of a spec written before it existed keeps its order, with the runtime at the end
+    runtime: RuntimeSection = Field(default_factory=RuntimeSection,
+                                    description="device, dtype, gradient checkpointing, trainable parts, LoRA")
 
     @field_validator("modes")
     @classmethod
