@@ -92,6 +92,25 @@ def _editable(policy, plugin: str) -> list[torch.nn.Parameter]:
     return params
 
 
+def check_groups(backbone, policy, plugin: str, report: ContractReport) -> None:
+    """Every group the backbone declares (``Backbone.trainable_groups``) is a non-empty list of the policy's own
+    parameters."""
+    names = tuple(getattr(backbone, "trainable_groups", ()) or ())
+    if not names:
+        return
+    own = {id(p) for p in policy.parameters()}
+    for name in names:
+        try:
+            params = list(policy.trainable_group(name))
+        except (KeyError, NotImplementedError):
+            raise _fail(plugin, "trainable_group", f"the parameters of group {name!r} (Backbone.trainable_groups)",
+                        "no such group") from None
+        if not params or any(id(p) not in own for p in params):
+            raise _fail(plugin, "trainable_group", f"a non-empty list of the policy's own parameters for {name!r}",
+                        "an empty list" if not params else "foreign tensors")
+    report.checks.append(f"{plugin}: parameter groups {', '.join(names)}")
+
+
 def _takes_generator(fn) -> bool:
     try:
         sig = inspect.signature(fn)
@@ -172,8 +191,11 @@ def check_round_trip(backbone, policy, batch: dict, plugin: str, report: Contrac
             raise _fail(f"backbone {backbone.name!r}", "save", f"the list of files written ({files})", str(written))
         loaded = backbone.load(Path(d))
     a, b = policy.state_dict(), loaded.state_dict()
-    if list(a) != list(b) or any(not torch.equal(a[k], b[k]) for k in a):
+    if list(a) != list(b) or any(not torch.equal(a[k].cpu(), b[k].cpu()) for k in a):
         raise _fail(f"backbone {backbone.name!r}", "load", "the state saved by save(), key for key", "other tensors")
+    device = next(iter(a.values())).device if a else torch.device("cpu")
+    if device.type != "cpu":  # compare the predictions on the device the policy runs on
+        loaded.to(device)
     g = torch.Generator().manual_seed(0)
     with torch.no_grad():
         same = torch.equal(policy.predict_action_chunk(batch["obs"], generator=g),
@@ -192,6 +214,7 @@ def check_contract(task, backbone, extractor, policy, split: str = "eval") -> Co
     check_policy_attributes(policy, plugin, report)
     params = _editable(policy, plugin)
     report.checks.append(f"{plugin}: {sum(p.numel() for p in params)} editable parameters")
+    check_groups(backbone, policy, plugin, report)
     batch = task_batch(task, policy, split=split)
     was_training = policy.training
     flags = [(p, p.requires_grad) for p in policy.parameters()]
@@ -209,3 +232,41 @@ def check_contract(task, backbone, extractor, policy, split: str = "eval") -> Co
         policy.train(was_training)
     check_round_trip(backbone, policy, batch, plugin, report)
     return report
+
+
+def check_runtime_policy(task, extractor, policy, split: str = "eval") -> list[str]:
+    """The policy an edit trains under the spec's ``runtime`` (device, dtype, LoRA, trainable parts;
+    :mod:`more_framework.runtime`) on the contract's tiny batch: its ``bc_loss`` must be finite and reach what the
+    edit trains (a :class:`ContractError` otherwise). Returns warnings: features that no gradient carries into
+    those parameters (a feature-based term such as MoRE's redirect then cannot change them)."""
+    where = "runtime"
+    params = list(policy.editable_parameters())
+    if not params:
+        raise ContractError(f"{where}: runtime.trainable selects no parameter (see docs/spec.md, 'runtime')")
+    batch = task_batch(task, policy, split=split)
+    flags = [(p, p.requires_grad) for p in policy.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    warnings = []
+    try:
+        policy.train()
+        loss = policy.bc_loss(batch, generator=torch.Generator().manual_seed(0))
+        if not torch.isfinite(loss).all():
+            raise ContractError(f"{where}: bc_loss is not finite under the runtime (dtype, LoRA); try "
+                                "runtime.dtype=float32")
+        if not _grads_reach(loss.sum(), params):
+            raise ContractError(f"{where}: no gradient of bc_loss reaches the parameters runtime.trainable selects; "
+                                "choose other groups")
+        f = extractor.features(policy, batch, generator=torch.Generator().manual_seed(0))
+        if not torch.isfinite(f).all():
+            raise ContractError(f"{where}: the features of {extractor.name!r} are not finite under the runtime")
+        if not _grads_reach(f.float().sum(), params):
+            warnings.append(f"the features of {extractor.name!r} do not depend on the parameters runtime.trainable "
+                            "selects: a feature-based term (MoRE's redirect) cannot change them; only bc_loss terms "
+                            "train them")
+    finally:
+        for p, flag in flags:
+            p.requires_grad_(flag)
+            p.grad = None
+        policy.eval()
+    return warnings

@@ -117,6 +117,17 @@ class Policy(nn.Module):
     def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
         """Fit input/output normalisation on training windows (before training from scratch)."""
 
+    def trainable_group(self, name: str) -> list[nn.Parameter]:
+        """The parameters of one of the groups the backbone declares (:attr:`Backbone.trainable_groups`), which a
+        spec's ``runtime.trainable`` may name (π0.5: ``action_expert``). Optional; the default has none."""
+        raise KeyError(name)
+
+    def set_gradient_checkpointing(self, enabled: bool) -> None:
+        """Recompute activations in the backward pass instead of keeping them (``runtime.gradient_checkpointing``),
+        for backbones that set :attr:`Backbone.supports_gradient_checkpointing`. Must not change any value: the
+        same losses and gradients. Optional; the default has none."""
+        raise NotImplementedError(f"{type(self).__name__} does not support gradient checkpointing")
+
     def executed_chunk(self, actions: torch.Tensor) -> torch.Tensor:
         """The ``n_action_steps`` actions to execute out of a predicted sequence ``(B, horizon, A)`` whose first
         step is aligned with the oldest observation frame: steps ``n_obs_steps - 1`` to
@@ -133,6 +144,11 @@ class Backbone(ABC):
     overrides any of them for anything else (foreign checkpoint layouts, image inputs, pretrained parts)."""
 
     name: ClassVar[str]
+    #: names of parameter groups its policies give through :meth:`Policy.trainable_group`, which a spec's
+    #: ``runtime.trainable`` may name besides ``editable`` and ``all`` (optional)
+    trainable_groups: ClassVar[tuple[str, ...]] = ()
+    #: whether its policies implement :meth:`Policy.set_gradient_checkpointing` (``runtime.gradient_checkpointing``)
+    supports_gradient_checkpointing: ClassVar[bool] = False
     #: the policy class the default :meth:`build` / :meth:`load` construct as ``policy_class(config)``
     policy_class: ClassVar[type[Policy] | None] = None
     #: its config dataclass (a :class:`~more_framework.plugin_api.PolicyConfig`)
@@ -200,6 +216,22 @@ class Backbone(ABC):
     def default_training(self) -> dict:
         """The backbone's training recipe (optimizer, schedule, EMA); ``more train`` starts from it."""
         return {}
+
+    def check_against_task(self, directory: Path, obs_shapes: dict[str, tuple], action_dim: int) -> list[str]:
+        """Whether the checkpoint in ``directory`` can run on a task whose observations have these per-frame shapes
+        and whose actions have ``action_dim`` entries, worked out before its weights are read (cameras, state and
+        action sizes, tokenizer, statistics). One short message per mismatch, naming the checkpoint, the field,
+        what it has and what the task gives, and what to set; ``more spec validate`` and every run show them as
+        spec errors before any work. Optional: the default finds nothing."""
+        return []
+
+    def checkpoint_dtypes(self, directory: Path) -> dict[str, str]:
+        """The safetensors dtype (``"F32"``, ``"BF16"``, ...) of each tensor of the checkpoint in ``directory``,
+        under its state-dict name: an edited checkpoint is saved in these dtypes (a tensor not named here keeps
+        the dtype the policy was loaded with). The default reads the names of ``model.safetensors`` as they are."""
+        from ..inspect import read_weights_header
+
+        return {k: v.dtype for k, v in read_weights_header(directory)[0].items()}
 
     def _classes(self, what: str) -> tuple[type, type]:
         if self.policy_class is None or self.config_class is None:
@@ -302,6 +334,12 @@ class EditMethod(ABC):
             if isinstance(value, BaseModel):
                 out[section] = value.model_dump()
         return out
+
+    def batch_size(self, spec) -> int | None:
+        """How many windows one gradient step of the method holds activations for (all its loss terms together),
+        for the memory estimate ``more spec validate`` prints. Optional: ``None`` (the default) says nothing, and
+        the estimate is for a batch of 32."""
+        return None
 
     def report_section(self, report) -> list[str]:
         """Markdown lines of the method's own part of ``report.md`` (a heading, its settings, its per-seed
