@@ -267,24 +267,29 @@ def spec_validate(
                                   help="load the base policy and check the backbone and feature extractor against "
                                        "the plugin contract on a tiny batch (docs/plugins.md)"),
 ):
-    """Check a spec as `more apply` does before any work: schema, plugins, modes, task options, base checkpoint
-    (verified), data, the zoo and the entry names it publishes to, the output directory, and the plugin contract
-    of the backbone and feature extractor on a tiny batch of the task's resets (no edit is run)."""
-    from .plugin_api.contract import check_contract
+    """Check a spec as `more apply` does before any work: schema, plugins, modes, task options, the runtime
+    (device, dtype, trainable parts, LoRA), base checkpoint (verified, and checked against the task: cameras, state
+    and action sizes, tokenizer, statistics), data, the zoo and the entry names it publishes to, the output
+    directory, and the plugin contract of the backbone and feature extractor on a tiny batch of the task's resets
+    (no edit is run). Prints the memory estimate of the edit on the runtime's device in its dtype."""
+    from .engine import load_policies
     from .resolve import check_outputs, resolve_spec
+    from .runtime import memory_estimate
     from .spec.loader import load_spec
 
     try:
         s = load_spec(Path(spec), list(overrides or []) + (["overwrite=true"] if overwrite else []))
         r = resolve_spec(s, source=spec)
         check_outputs(s, source=spec)
-        report = check_contract(r.task, r.backbone, r.extractor, r.load_base(), split=s.eval.split) \
-            if contract else None
+        loaded = load_policies(r, s, spec) if contract else None
     except _errors() as e:
         _fail(e)
-    if report is not None:
+    if loaded is not None:
+        report = loaded.contract
         console.print("contract: " + "; ".join(report.checks + [f"skipped {x}" for x in report.skipped]),
                       highlight=False)
+    console.print(memory_estimate(r, s, loaded.runtime_base if loaded is not None else None), highlight=False,
+                  markup=False)
     console.print(f"[green]ok[/green] {spec}: task {r.task.name}, backbone {r.backbone.name}, "
                   f"features {r.extractor.name}, labeler {r.labeler.name}, targets "
                   + ", ".join("{" + ", ".join(t) + "}" for t in s.target_sets()))

@@ -30,7 +30,7 @@ from .data.editing import EditingData, build_editing_data
 from .eval.latency import compare_latency, count_flops, latency_ratio
 from .eval.metrics import avg_max, pooled_rates, rollout_summary, seed_std
 from .eval.rollout import rollout_policy
-from .plugin_api.contract import check_contract
+from .plugin_api.contract import ContractReport, check_contract, check_runtime_policy
 from .plugin_api.interfaces import EditMethod, MethodContext
 from .progress import console
 from .report.frames import image_keys, save_frames
@@ -63,6 +63,14 @@ from .resolve import (
     publish_name,
     publish_zoo,
     resolve_spec,
+)
+from .runtime import (
+    finalize_policy,
+    needs_finalize,
+    prepare_policy,
+    resolve_device,
+    saved_dtypes,
+    torch_dtypes,
 )
 from .spec.loader import SpecError, spec_to_dict
 from .spec.schema import EditSpec, method_sections, target_label
@@ -97,6 +105,16 @@ class Prepared:
     started: str = ""
     #: the open lock file of ``out`` (flock held while it is open); :meth:`release` closes it
     lock: IO | None = None
+    #: the policy the methods edit (``ctx.base``): ``base`` itself unless the spec's ``runtime`` changes more than
+    #: the device (:mod:`more_framework.runtime`)
+    runtime_base: torch.nn.Module | None = None
+    #: the base checkpoint's dtype per tensor; edited policies are finalized into them when ``finalize`` is set
+    file_dtypes: dict = field(default_factory=dict)
+    finalize: bool = False
+
+    @property
+    def edit_base(self) -> torch.nn.Module:
+        return self.runtime_base if self.runtime_base is not None else self.base
 
     def release(self) -> None:
         """Release the output directory's lock (also released when this object is collected)."""
@@ -135,11 +153,8 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         torch.manual_seed(spec.seed)
         console.print(f"[bold]more[/bold] {spec.name}: task {r.task.name}, backbone {r.backbone.name}, "
                       f"base {r.base_ref}")
-        base = r.load_base()
-        # the plugin contract on a tiny batch of real resets, before the expensive steps; its random draws do not
-        # touch the run's global random state
-        with torch.random.fork_rng(devices=[]):
-            check_contract(r.task, r.backbone, r.extractor, base, split=spec.eval.split)
+        loaded = load_policies(r, spec, source)
+        base = loaded.base
         data = load_editing_data(r, spec, base, timing)
         console.print(f"editing data: {data.summary['episodes']} episodes, {data.summary['train_windows']} train / "
                       f"{data.summary['val_windows']} held-out windows")
@@ -153,7 +168,48 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         lock.close()
         raise
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
-                    environment_info(), started, lock)
+                    environment_info(), started, lock, loaded.runtime_base, loaded.file_dtypes, loaded.finalize)
+
+
+@dataclass
+class LoadedPolicies:
+    """The base policy on the runtime's device, the policy the methods edit, the checkpoint's dtypes, what the
+    contract checked and what the runtime check warned about."""
+
+    base: torch.nn.Module
+    runtime_base: torch.nn.Module
+    file_dtypes: dict
+    finalize: bool
+    contract: ContractReport | None
+    warnings: list[str]
+
+
+def load_policies(r: Resolved, spec: EditSpec, source: str = "<spec>", contract: bool = True) -> LoadedPolicies:
+    """Load the base policy, move it to ``runtime.device``, check the plugin contract on a tiny batch of real resets
+    (before the expensive steps), then make the policy the methods edit (:func:`more_framework.runtime.prepare_policy`)
+    and, when that is not the base itself, check it too. No random draw here touches the run's global random
+    state."""
+    base = r.load_base()
+    device = resolve_device(spec.runtime.device)
+    if device.type != "cpu":
+        base = base.to(device)
+    report = None
+    if contract:
+        with torch.random.fork_rng(devices=[]):
+            report = check_contract(r.task, r.backbone, r.extractor, base, split=spec.eval.split)
+    runtime_base = prepare_policy(base, spec.runtime, seed=spec.seed, source=source)
+    warnings: list[str] = []
+    if runtime_base is not base:
+        with torch.random.fork_rng(devices=[]):
+            warnings = check_runtime_policy(r.task, r.extractor, runtime_base, split=spec.eval.split)
+        for w in warnings:
+            console.print(f"[yellow]warning:[/yellow] runtime: {w}", highlight=False)
+    try:
+        file_dtypes = torch_dtypes(r.backbone.checkpoint_dtypes(r.base_path))
+    except (OSError, ValueError, KeyError):  # no safetensors header to read: keep the dtypes it was loaded in
+        file_dtypes = {}
+    return LoadedPolicies(base, runtime_base, file_dtypes, needs_finalize(spec.runtime, base, file_dtypes), report,
+                          warnings)
 
 
 def evaluate_base(r: Resolved, spec: EditSpec, base, seeds: list[int]) -> tuple[list, list, dict[tuple, Rates]]:
@@ -326,7 +382,11 @@ def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dic
         "environment": p.environment,
         "metrics": metrics,
     }
-    return zoo.publish(name, lambda d: r.backbone.save(policy, d), prov).ref
+    def save(d: Path) -> list[str]:
+        with saved_dtypes(policy, p.file_dtypes):  # the checkpoint's own dtypes
+            return r.backbone.save(policy, d)
+
+    return zoo.publish(name, save, prov).ref
 
 
 def run_method(p: Prepared, method: EditMethod, publish: bool = True, done: list | None = None) -> MethodRun:
@@ -335,7 +395,7 @@ def run_method(p: Prepared, method: EditMethod, publish: bool = True, done: list
     failure later in the run can still report it."""
     done = [] if done is None else done
     spec = p.resolved.spec
-    ctx = MethodContext(p.resolved, p.base, p.data, p.spec_dict)
+    ctx = MethodContext(p.resolved, p.edit_base, p.data, p.spec_dict)
     targets = spec.target_sets()
     per_target: dict[tuple, list[SeedResult]] = {t_: [] for t_ in targets}
     edited_eps, prepare_info, published = {}, {}, {}
@@ -376,6 +436,8 @@ def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, targ
     output, the episodes, their modes, the rates (with the method's info) and the evaluation's wall time."""
     r, spec = p.resolved, p.resolved.spec
     out = method.apply(ctx, target, seed)
+    if p.finalize and method.kind == "edited":  # the base's network again: adapters merged, the checkpoint's dtypes
+        out.policy = finalize_policy(out.policy, p.base, p.file_dtypes)
     t = time.time()
     eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=seed,
                          description=f"eval: {method.name} -> {target_label(target)} (seed {seed})")

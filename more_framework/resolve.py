@@ -4,8 +4,11 @@ Everything that can be checked without doing work is checked here, so a spec tha
 demonstration is read or any model is trained: unknown plugin names (the error lists what is installed), a
 feature extractor that does not support the backbone, modes that are not the task's, task options out of range, a
 base checkpoint that is missing, corrupt (any directory with a MANIFEST.json is verified against it; one without is
-loaded with a warning and fingerprinted), or of another backbone, and, when the spec publishes, every entry name
-it will publish (a name whose existing versions are of another kind would be shadowed) and a writable zoo.
+loaded with a warning and fingerprinted), of another backbone, or one that does not fit the task (the backbone's
+``check_against_task``: cameras, state and action sizes, tokenizer, statistics), a ``runtime`` this machine or
+backbone cannot give (a CUDA device without one, a parameter group the backbone does not have, gradient
+checkpointing it does not support, LoRA without peft), and, when the spec publishes, every entry name it will
+publish (a name whose existing versions are of another kind would be shadowed) and a writable zoo.
 :func:`check_outputs` checks the output directory (placeholders, collisions with an earlier run, a concurrent
 run); the engine calls it when it claims the directory, ``more spec validate`` calls it too.
 """
@@ -18,9 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
+
 from .plugin_api.interfaces import Backbone, EditMethod, FeatureExtractor, Labeler, Policy, Task
 from .plugin_api.manager import PluginError, Registry, default_registry
 from .progress import console
+from .runtime import runtime_problems
 from .spec.loader import SpecError, validate_model
 from .spec.schema import EditSpec, target_label
 from .zoo.store import (
@@ -144,6 +150,36 @@ def _check_task_options(spec: EditSpec, task: Task, source: str) -> None:
             raise SpecError(source, [f"task.options.max_episode_steps: must be an integer >= 1 (got {value!r})"])
 
 
+def task_shapes(task: Task, split: str = "eval") -> tuple[dict[str, tuple], int]:
+    """The per-frame shape of every observation of the task and its action size, from the environment's spaces
+    (one reset when its observation space is not a dict of shaped spaces)."""
+    env = task.make_env(split=split)
+    try:
+        spaces = getattr(getattr(env, "observation_space", None), "spaces", None)
+        if isinstance(spaces, dict) and spaces and all(getattr(x, "shape", None) is not None for x in spaces.values()):
+            shapes = {k: tuple(int(n) for n in x.shape) for k, x in spaces.items()}
+        else:
+            obs, _ = env.reset(seed=0)
+            shapes = {k: tuple(np.shape(v)) for k, v in obs.items()}
+        action_dim = int(np.prod(env.action_space.shape))
+    finally:
+        env.close()
+    return shapes, action_dim
+
+
+def check_against_task(spec: EditSpec, task: Task, backbone: Backbone, path: Path, source: str) -> None:
+    """The backbone's own check of the base checkpoint against the task (``Backbone.check_against_task``:
+    cameras, state and action sizes, tokenizer, statistics), before any weight is read; a SpecError with one line
+    per mismatch. Skipped (no environment is made) for a backbone that does not implement it."""
+    hook = getattr(type(backbone), "check_against_task", None)
+    if hook is None or hook is Backbone.check_against_task:
+        return
+    shapes, action_dim = task_shapes(task, spec.eval.split)
+    problems = list(backbone.check_against_task(path, shapes, action_dim) or [])
+    if problems:
+        raise SpecError(source, [f"policy.checkpoint: {p}" for p in problems])
+
+
 def publish_zoo(spec: EditSpec, zoo: ZooStore) -> ZooStore:
     """The store a run publishes to: ``publish.zoo``, else the spec's zoo."""
     return zoo if spec.publish.zoo is None else type(zoo)(find_path(spec.publish.zoo))
@@ -253,9 +289,13 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     if set(spec.modes) != set(task.modes):
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
+    problems = runtime_problems(spec.runtime, backbone)
+    if problems:
+        raise SpecError(source, problems)
     zoo = ZooStore(find_path(spec.zoo))
     ckpt = resolve_checkpoint(zoo, spec.policy.checkpoint, "policy.checkpoint", source)
     _check_backbone_kind(ckpt, backbone, source)
+    check_against_task(spec, task, backbone, ckpt.path, source)
     check_publishing(spec, task, backbone, method, zoo, source)
     if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir() and spec.data.generate is None:
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "

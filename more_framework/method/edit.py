@@ -51,7 +51,7 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
     if s.retain and des is not None:
         retain = policy.bc_loss(des, generator=generator)
     if s.redirect and undes is not None:
-        logits = classifier(extractor.features(policy, undes, generator=generator))
+        logits = classifier(extractor.features(policy, undes, generator=generator).float())
         gate = source_gate(logits, undes["mode"], s.tau)
         red = subset_redirect_loss(logits, in_target)
     if retain is None and red is None:
@@ -73,6 +73,9 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     classifier.eval()
     for p in classifier.parameters():
         p.requires_grad_(False)
+    device = next(iter(policy.parameters())).device
+    if device.type != "cpu":  # where the features are computed (runtime.device)
+        classifier = copy.deepcopy(classifier).to(device)
     params = [p for p in policy.parameters() if p.requires_grad]
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)

@@ -25,7 +25,7 @@ def subset_redirect_loss(logits: torch.Tensor, in_target: torch.Tensor) -> torch
     ``logsumexp(z) - logsumexp(z_S)``. ``in_target`` is the ``(K,)`` boolean mask of S."""
     if not in_target.any():
         raise ValueError("the desired set S is empty")
-    masked = logits.masked_fill(~in_target, float("-inf"))
+    masked = logits.masked_fill(~in_target.to(logits.device), float("-inf"))
     return torch.logsumexp(logits, dim=-1) - torch.logsumexp(masked, dim=-1)
 
 
@@ -35,7 +35,7 @@ def source_gate(logits: torch.Tensor, source: torch.Tensor, tau: float) -> torch
     if tau >= 1:
         return torch.ones(source.shape[0], dtype=torch.bool, device=logits.device)
     with torch.no_grad():
-        p = torch.softmax(logits, dim=-1).gather(-1, source.view(-1, 1)).squeeze(-1)
+        p = torch.softmax(logits, dim=-1).gather(-1, source.to(logits.device).view(-1, 1)).squeeze(-1)
         return p < tau
 
 

@@ -23,7 +23,7 @@ def cache_features(extractor: FeatureExtractor, policy: Policy, windows: Windows
     for _ in range(draws):
         for i in range(0, len(windows), batch_size):
             b = windows.batch(torch.arange(i, min(i + batch_size, len(windows))))
-            xs.append(extractor.features(policy, b, generator=gen).float())
+            xs.append(extractor.features(policy, b, generator=gen).float().cpu())  # the classifier trains on the CPU
             ys.append(b["mode"])
     return torch.cat(xs), torch.cat(ys)
 

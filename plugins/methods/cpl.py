@@ -119,6 +119,10 @@ class CPLMethod(EditMethod):
         lr = self.lr or getattr(src, "lr", None) or DEFAULT_LR
         return steps, lr
 
+    def batch_size(self, spec) -> int:
+        """A step holds both segments of every pair, and the preferred ones again for the BC term."""
+        return self.pairs * self.segment_length * (2 + int(self.bc_coeff > 0))
+
     def settings(self, spec) -> dict:
         steps, lr = self.budget(spec)
         return {**self.options.model_dump(), "steps": steps, "lr": lr}

@@ -38,6 +38,11 @@ class MoREMethod(EditMethod):
         return MethodOutput(res.policy, {"best_step": res.best_step, "best_val_loss": res.best_val_loss,
                                          "history": res.history}, res.wall_s)
 
+    def batch_size(self, spec) -> int:
+        """A step holds the retain batch and the redirect batch (``edit.batch_size`` each)."""
+        e = getattr(spec, "edit", None) or EditSection()
+        return e.batch_size * (int(e.retain) + int(e.redirect))
+
     def settings(self, spec) -> dict:
         return {name: (getattr(spec, name, None) or model()).model_dump()
                 for name, model in self.spec_sections.items()}
