@@ -17,6 +17,13 @@ from .normalizer import RangeNormalizer
 from .unet import ConditionalUnet1D
 
 
+def _draw(fn, shape_args: tuple, generator: torch.Generator | None, device: torch.device, **kw) -> torch.Tensor:
+    """A random draw from ``generator`` on its own device, then moved to ``device`` (a CPU generator may drive a
+    policy on a GPU: the contract check and the edit pass CPU generators)."""
+    gdev = generator.device if generator is not None else device
+    return fn(*shape_args, generator=generator, device=gdev, **kw).to(device)
+
+
 class DiffusionPolicy(Policy):
     def __init__(self, config: DiffusionPolicyConfig):
         super().__init__()
@@ -43,6 +50,10 @@ class DiffusionPolicy(Policy):
             "alphas_cumprod", self.noise_scheduler.alphas_cumprod.clone().float(), persistent=False
         )
 
+    @property
+    def device(self) -> torch.device:
+        return self.alphas_cumprod.device
+
     # ------------------------------------------------------------------------------------------ training
     def fit_normalizers(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> None:
         """Min-max statistics of the training windows' observations and actions."""
@@ -51,7 +62,7 @@ class DiffusionPolicy(Policy):
 
     def obs_vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Concatenate the configured observation keys: ``(B, n_obs_steps, obs_dim)``."""
-        return torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1)
+        return torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1).to(self.device)
 
     def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """The policy condition ``c_t``: normalised, flattened observation history (policy-independent)."""
@@ -65,13 +76,12 @@ class DiffusionPolicy(Policy):
         Returns ``(cond, x0, noise, timesteps, x_t, eps_hat)`` with everything in normalised action space.
         """
         cond = self.condition(batch["obs"])
-        x0 = self.action_normalizer.normalize(batch["action"].float())
+        x0 = self.action_normalizer.normalize(batch["action"].float().to(self.device))
         b = x0.shape[0]
         if noise is None:
-            noise = torch.randn(x0.shape, generator=generator, device=x0.device)
+            noise = _draw(torch.randn, (x0.shape,), generator, x0.device)
         if timesteps is None:
-            timesteps = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator,
-                                      device=x0.device)
+            timesteps = _draw(torch.randint, (0, self.config.num_train_timesteps, (b,)), generator, x0.device)
         x_t = self.noise_scheduler.add_noise(x0, noise, timesteps)
         eps_hat = self.model(x_t, timesteps, cond)
         return cond, x0, noise, timesteps, x_t, eps_hat
@@ -97,7 +107,7 @@ class DiffusionPolicy(Policy):
         """DDIM sampling of a full normalised-then-unnormalised action sequence ``(B, horizon, A)``."""
         cond = self.condition(obs)
         b = cond.shape[0]
-        x = torch.randn((b, self.horizon, self.config.action_dim), generator=generator, device=cond.device)
+        x = _draw(torch.randn, ((b, self.horizon, self.config.action_dim),), generator, cond.device)
         sched = self.inference_scheduler
         sched.set_timesteps(self.config.num_inference_steps)
         for t in sched.timesteps:

@@ -93,13 +93,18 @@ class ConditionalUnet1D(nn.Module):
         self.final_conv = nn.Sequential(Conv1dBlock(start, start, kernel_size, n_groups), nn.Conv1d(start, input_dim, 1))
 
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
-        x = sample.transpose(1, 2)  # (B, A, T)
+        """``eps`` in the weights' dtype (inputs are cast to it; float32 weights leave them as they are)."""
+        dtype = self.final_conv[1].weight.dtype
+        x = sample.to(dtype).transpose(1, 2)  # (B, A, T)
         if not torch.is_tensor(timestep):
             timestep = torch.tensor([timestep], device=x.device)
         if timestep.ndim == 0:
             timestep = timestep[None]
         timestep = timestep.expand(x.shape[0])
-        cond = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)
+        step = self.diffusion_step_encoder[0](timestep).to(dtype)  # the sinusoidal embedding, computed in float32
+        for layer in self.diffusion_step_encoder[1:]:
+            step = layer(step)
+        cond = torch.cat([step, global_cond.to(dtype)], dim=-1)
         skips = []
         for r1, r2, down in self.down_modules:
             x = r2(r1(x, cond), cond)
