@@ -45,5 +45,7 @@ def grouped_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, bias: t
     if kv != h:
         k = k.repeat_interleave(h // kv, dim=1)
         v = v.repeat_interleave(h // kv, dim=1)
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias.to(q.dtype), scale=d ** -0.5)
+    if bias.dtype != q.dtype:  # float16 cannot hold MASK_VALUE: its most negative finite value instead
+        bias = bias.clamp(min=torch.finfo(q.dtype).min).to(q.dtype)
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, scale=d ** -0.5)
     return out.transpose(1, 2).reshape(b, n, h * d)

@@ -13,7 +13,7 @@ from more_framework.plugin_api import Backbone, InspectError, read_weights_heade
 from . import checkpoint_io as io
 from .config import Pi05Config
 from .loading import plan_load, require_tokenizer, resolve_tokenizer, show_notices
-from .policy import Pi05Policy
+from .policy import TRAINABLE_GROUPS, Pi05Policy
 
 
 class Pi05Backbone(Backbone):
@@ -23,14 +23,19 @@ class Pi05Backbone(Backbone):
     byte tokenizer cannot index), ``overrides`` (π0.5 config fields applied on top of what a loaded checkpoint's
     config says, e.g. ``image_keys`` to map a LeRobot checkpoint's camera names to a task's observation keys) and
     ``norm_stats`` (which statistics file of a foreign checkpoint to use when it holds several: a path, relative
-    to the checkpoint or its ``assets/``, or an openpi asset id such as ``physical-intelligence/libero``)."""
+    to the checkpoint or its ``assets/``, or an openpi asset id such as ``physical-intelligence/libero``) and
+    ``allow_missing_cameras`` (a camera of the checkpoint that the task does not have is fed as a masked black
+    image, as LeRobot does, instead of being a spec error)."""
 
     name = "pi05"
+    trainable_groups = TRAINABLE_GROUPS
+    supports_gradient_checkpointing = True
 
     def __init__(self, tokenizer_path: str | None = None, overrides: dict | None = None,
-                 norm_stats: str | None = None):
+                 norm_stats: str | None = None, allow_missing_cameras: bool = False):
         self.tokenizer_path = tokenizer_path
         self.norm_stats = norm_stats
+        self.allow_missing_cameras = bool(allow_missing_cameras)
         self.overrides = dict(overrides or {})
         if tokenizer_path is not None:
             self.overrides["tokenizer_path"] = str(tokenizer_path)
@@ -132,6 +137,20 @@ class Pi05Backbone(Backbone):
 
         return inspect_pi05(directory, overrides=self.overrides, norm_stats=self.norm_stats, device=device,
                             dtype=dtype, batch_size=batch_size, gradient_checkpointing=gradient_checkpointing)
+
+    def check_against_task(self, directory: Path, obs_shapes: dict[str, tuple], action_dim: int) -> list[str]:
+        """Cameras, state and action sizes, tokenizer and statistics of the checkpoint against the task, and what
+        the loader would refuse, from its small files and headers (:func:`.inspect.check_against_task`)."""
+        from .inspect import check_against_task
+
+        return check_against_task(directory, obs_shapes, action_dim, overrides=self.overrides,
+                                  norm_stats=self.norm_stats, allow_missing_cameras=self.allow_missing_cameras)
+
+    def checkpoint_dtypes(self, directory: Path) -> dict[str, str]:
+        """Every tensor's dtype in the file, under the policy's names (foreign layouts renamed)."""
+        from .inspect import checkpoint_dtypes
+
+        return checkpoint_dtypes(directory)
 
     def default_training(self) -> dict:
         """LeRobot's π0.5 fine-tuning recipe (AdamW, peak lr 2.5e-5, betas (0.9, 0.95), weight decay 0.01,

@@ -169,3 +169,118 @@ def inspect_pi05(directory: str | Path, *, overrides: dict | None = None, norm_s
         tokenizer=tokenizer, notices=list(plan.notices), errors=errors,
         details=_details(cfg, groups, dropped, header))
 
+
+
+# ------------------------------------------------------------------------------------------------ task check
+def checkpoint_dtypes(directory: str | Path) -> dict[str, str]:
+    """The safetensors dtype of every tensor of a π0.5 checkpoint under the policy's state-dict names (foreign
+    layouts renamed as the loader renames them; normaliser buffers of ours included)."""
+    header = read_weights_header(directory)[0]
+    layout = io.detect_layout(header)
+    tensors, _, _ = our_tensors(header, layout)
+    out = {k: t.dtype for k, t in tensors.items()}
+    if layout == io.OURS:
+        out.update({k: t.dtype for k, t in header.items() if k.startswith(io.NORMALIZER_PREFIXES)})
+    return out
+
+
+def _dims_source(plan: LoadPlan, what: str) -> str:
+    use = plan.normalizers.get(what)
+    if plan.layout != io.OURS and use is not None and use.path is not None:
+        rel = use.path.relative_to(plan.directory) if use.path.is_relative_to(plan.directory) else use.path
+        return f"from its statistics {rel}"
+    return "from its config.json"
+
+
+def _shapes_text(obs_shapes: dict[str, tuple]) -> str:
+    return ", ".join(f"{k} {tuple(v)}" for k, v in sorted(obs_shapes.items())) or "none"
+
+
+def task_mismatches(plan: LoadPlan, obs_shapes: dict[str, tuple], action_dim: int,
+                    allow_missing_cameras: bool = False) -> list[str]:
+    """Where the planned policy and the task disagree: cameras, state and action sizes (one line each)."""
+    cfg, d = plan.config, plan.directory
+    out = []
+    cams = sorted(k for k, s in obs_shapes.items() if len(s) == 3 and s[-1] == 3)
+    hint = "map the checkpoint's cameras to the task's with policy.options.overrides.image_keys (one task key per camera, in the checkpoint's order)"
+    present = [k for k in cfg.image_keys if k in obs_shapes]
+    for key in cfg.image_keys:
+        if key not in obs_shapes:
+            if allow_missing_cameras and present:
+                continue
+            extra = ("" if allow_missing_cameras else ", or set policy.options.allow_missing_cameras: true to feed "
+                     "it as a masked black image")
+            out.append(f"{d}: camera {key!r} of the checkpoint (image_keys {list(cfg.image_keys)}) is not a camera "
+                       f"of the task (its cameras: {', '.join(cams) or 'none'}); {hint}{extra}")
+        elif key not in cams:
+            out.append(f"{d}: camera {key!r} of the checkpoint is the task's observation of shape "
+                       f"{tuple(obs_shapes[key])}, not an (H, W, 3) image; {hint}")
+    key = cfg.state_key
+    shape = obs_shapes.get(key)
+    if shape is None or len(shape) != 1:
+        got = "missing" if shape is None else f"of shape {tuple(shape)}"
+        out.append(f"{d}: state_key {key!r} of the checkpoint is {got} in the task (its observations: "
+                   f"{_shapes_text(obs_shapes)}); set policy.options.overrides.state_key to the task's state vector")
+    elif int(shape[0]) != cfg.state_dim:
+        out.append(f"{d}: state_dim is {cfg.state_dim} ({_dims_source(plan, 'state')}), the task's {key!r} has "
+                   f"{int(shape[0])} entries; use a checkpoint trained for this robot's state, or name other "
+                   "statistics with policy.options.norm_stats")
+    if cfg.action_dim != int(action_dim):
+        out.append(f"{d}: action_dim is {cfg.action_dim} ({_dims_source(plan, 'action')}), the task's actions have "
+                   f"{int(action_dim)} entries; use a checkpoint trained for this robot's actions, or name other "
+                   "statistics with policy.options.norm_stats")
+    return out
+
+
+def tokenizer_problems(plan: LoadPlan) -> list[str]:
+    """A vocabulary that needs a tokenizer file and has none, a file that is not there, or one whose vocabulary
+    does not fit the embedding."""
+    cfg, d = plan.config, plan.directory
+    if plan.tokenizer_missing:
+        return [f"{d}: {tokenizer_required_message(cfg.vocab_size)}"]
+    path = cfg.tokenizer_path
+    if path in (None, BYTE_TOKENIZER):
+        return []
+    if not Path(path).is_file():
+        return [f"{d}: tokenizer_path {path} is not a file (policy.options.tokenizer_path)"]
+    from .tokenizer import make_tokenizer
+
+    try:
+        make_tokenizer(path, cfg.vocab_size)
+    except (ImportError, ValueError, OSError, RuntimeError) as e:
+        return [f"{d}: tokenizer_path {path}: {e}"]
+    return []
+
+
+def stats_problems(plan: LoadPlan) -> list[str]:
+    """Statistics a foreign checkpoint's normalisation needs and does not have (ours keeps them in its weights)."""
+    cfg, d = plan.config, plan.directory
+    out = []
+    for what, use in plan.normalizers.items():
+        mode = getattr(cfg, f"{what}_normalization")
+        used = what == "action" or cfg.discrete_state_input
+        if use.path is None and mode != "identity" and used:
+            out.append(f"{d}: no {what} statistics found ({what}_normalization {mode!r} needs them); name the file "
+                       "with policy.options.norm_stats (a file, a folder, or an openpi asset id), or set "
+                       f"policy.options.overrides.{what}_normalization: identity if the task's {what}s are already "
+                       "normalised")
+    return out
+
+
+def check_against_task(directory: str | Path, obs_shapes: dict[str, tuple], action_dim: int, *,
+                       overrides: dict | None = None, norm_stats: str | None = None,
+                       allow_missing_cameras: bool = False) -> list[str]:
+    """Everything that would make this checkpoint fail on the task, from its small files and headers: what the
+    loader would refuse (layout, statistics, tensor names and shapes), the tokenizer, the statistics, and the
+    cameras, state and action sizes against the task's."""
+    directory = Path(directory)
+    try:
+        header = read_weights_header(directory)[0]
+        layout = io.detect_layout(header)
+        plan = plan_load(directory, overrides=overrides, norm_stats=norm_stats)
+    except (io.CheckpointError, StatsError, ValueError, OSError) as e:
+        msg = str(e)
+        return [msg if str(directory) in msg else f"{directory}: {msg}"]
+    tensors, _, unknown = our_tensors(header, layout)
+    return (_shape_errors(plan, tensors, unknown) + tokenizer_problems(plan) + stats_problems(plan)
+            + task_mismatches(plan, obs_shapes, action_dim, allow_missing_cameras))

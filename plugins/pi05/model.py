@@ -48,6 +48,8 @@ class Pi05Model(nn.Module):
         self.action_out_proj = nn.Linear(c.expert_width, c.max_action_dim)
         self.time_mlp_in = nn.Linear(c.expert_width, c.expert_width)
         self.time_mlp_out = nn.Linear(c.expert_width, c.expert_width)
+        #: recompute the Gemma layers' activations in the backward pass (``Pi05Policy.set_gradient_checkpointing``)
+        self.gradient_checkpointing = False
         self._init_weights()
         if c.freeze_vision:
             self.vision.requires_grad_(False)
@@ -119,7 +121,8 @@ class Pi05Model(nn.Module):
         ar = torch.cat([torch.zeros(b, p, dtype=torch.long, device=pad.device), self._suffix_ar(b, s, pad.device)], 1)
         bias = mask_to_bias(block_attention_mask(pad, ar))
         positions = torch.cumsum(pad.long(), dim=1) - 1
-        (_, out), _ = joint_forward([self.llm, self.expert], [prefix_embs, suffix], [None, cond], positions, bias)
+        (_, out), _ = joint_forward([self.llm, self.expert], [prefix_embs, suffix], [None, cond], positions, bias,
+                                    checkpoint=self.gradient_checkpointing)
         return self.action_out_proj(out)
 
     def prefix_forward(self, prefix_embs: torch.Tensor, prefix_pad: torch.Tensor,
@@ -130,7 +133,7 @@ class Pi05Model(nn.Module):
         bias = mask_to_bias(block_attention_mask(prefix_pad, ar))
         positions = torch.cumsum(prefix_pad.long(), dim=1) - 1
         (hidden, _), kv = joint_forward([self.llm, self.expert], [prefix_embs, None], [None, None], positions,
-                                        bias, return_kv=return_kv)
+                                        bias, return_kv=return_kv, checkpoint=self.gradient_checkpointing)
         return hidden, kv
 
     def prefix_cache(self, prefix_embs: torch.Tensor, prefix_pad: torch.Tensor) -> KVCache:

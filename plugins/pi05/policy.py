@@ -27,6 +27,10 @@ def _randn(shape, generator: torch.Generator | None, device) -> torch.Tensor:
     return torch.randn(shape, generator=generator, device=gdev).to(device)
 
 
+#: the parameter groups of :meth:`Pi05Policy.trainable_group`
+TRAINABLE_GROUPS = ("vision", "projector", "llm", "action_expert")
+
+
 class Pi05Policy(Policy):
     """π0.5 behind the framework's :class:`Policy` interface (one observation step, ``chunk_size`` actions)."""
 
@@ -177,6 +181,22 @@ class Pi05Policy(Policy):
             return list(self.model.parameters())
         vision = {id(p) for p in self.model.vision.parameters()}
         return [p for p in self.model.parameters() if id(p) not in vision]
+
+    def parameter_groups(self) -> dict[str, list[nn.Module]]:
+        """The modules of each group a spec's ``runtime.trainable`` may name (:data:`TRAINABLE_GROUPS`)."""
+        m = self.model
+        return {"vision": [m.vision], "projector": [m.projector], "llm": [m.llm],
+                "action_expert": [m.expert, m.action_in_proj, m.action_out_proj, m.time_mlp_in, m.time_mlp_out]}
+
+    def trainable_group(self, name: str) -> list[nn.Parameter]:
+        """``vision`` (SigLIP), ``projector``, ``llm`` (PaliGemma's Gemma decoder, its token embedding included) or
+        ``action_expert`` (the Gemma expert with the action and time projections)."""
+        return [p for module in self.parameter_groups()[name] for p in module.parameters()]
+
+    def set_gradient_checkpointing(self, enabled: bool) -> None:
+        """Recompute every Gemma layer (both stacks) and SigLIP layer in the backward pass."""
+        self.model.gradient_checkpointing = bool(enabled)
+        self.model.vision.encoder.gradient_checkpointing = bool(enabled)
 
     # ------------------------------------------------------------------------------------------- inference
     @torch.no_grad()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from torch import nn
 
 
@@ -75,10 +76,13 @@ class SiglipEncoder(nn.Module):
     def __init__(self, width: int, depth: int, heads: int, mlp_dim: int, eps: float):
         super().__init__()
         self.layers = nn.ModuleList(SiglipEncoderLayer(width, heads, mlp_dim, eps) for _ in range(depth))
+        #: recompute each layer's activations in the backward pass (when the tower trains)
+        self.gradient_checkpointing = False
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        recompute = self.gradient_checkpointing and torch.is_grad_enabled()
         for layer in self.layers:
-            x = layer(x)
+            x = torch.utils.checkpoint.checkpoint(layer, x, use_reentrant=False) if recompute else layer(x)
         return x
 
 
