@@ -29,7 +29,55 @@ def _ratio_sentence(lat: dict, spread: dict | None) -> str:
                if inside else "outside it: the difference is larger than the timing noise of this run."))
 
 
+def _gib(n) -> str:
+    return "-" if n is None else f"{n / 2 ** 30:.2f} GiB"
+
+
+def render_pi05_gpu(out: dict, name: str) -> str:
+    """The page of a `benchmarks/bench_pi05_gpu.py` record: edit steps per second and peak memory of π0.5 at full
+    width under a runtime (device, dtype, gradient checkpointing, trainable parts, LoRA), beside the estimate."""
+    m, code, rt, mod, est = out["machine"], out.get("code") or {}, out["runtime"], out["model"], out["estimate"]
+    notes: list[str] = []
+    commit = code_cell(out, notes, name) if code else "not recorded"
+    lora = f"LoRA rank {rt['lora']['rank']}" if rt.get("lora") else "no LoRA"
+    trainable = rt["trainable"] if isinstance(rt["trainable"], str) else ", ".join(rt["trainable"])
+    peak = out.get("peak_memory_bytes")
+    md = [
+        f"# Benchmark `{name}`: MoRE edit steps of π0.5 at full width, reduced depth", "",
+        f"Machine: {m['device']} ({m['device_type']}), torch {m['torch']}"
+        + (f", CUDA {m['cuda']}" if m.get("cuda") else "") + f". Command: `{out['command']}` ({out['date']}; code "
+        f"{commit}).{' A tiny model (the script checked on the CPU), not π0.5 at full width.' if out.get('tiny') else ''}",
+        "",
+        f"Model: {mod['depth']} Gemma layers per stack (π0.5: 18), {mod['vision_depth']} SigLIP layers (27), widths "
+        f"{mod['width']} / {mod['expert_width']}, vocabulary {mod['vocab_size']:,}, {mod['cameras']} cameras at "
+        f"{mod['image_size']} px ({mod['prefix_tokens']} prefix tokens), chunks of {mod['chunk_size']}; "
+        f"{out['parameters'] / 1e6:,.1f} M parameters, {out['trained_parameters'] / 1e6:,.2f} M trained. "
+        f"Runtime: {rt['device']}, {rt['dtype']}, gradient checkpointing {'on' if rt['gradient_checkpointing'] else 'off'}, "
+        f"trainable {trainable}, {lora}. Synthetic observations; weights from the model's initialisation.", "",
+        "| quantity | value |", "|---|---|",
+        f"| edit steps (retain + redirect, batch {out['batch_size_per_term']} each), after one warm-up step | "
+        f"{out['steps']} |",
+        f"| **steps per second** | **{out['steps_per_s']:.3f}** ({1e3 * out['s_per_step']:.0f} ms/step) |",
+        f"| peak memory allocated on the device | {_gib(peak)} |",
+        f"| memory after setup (base, runtime copy, edited copy) | {_gib(out.get('memory_after_setup_bytes'))} |",
+        f"| estimate (`more inspect`'s formula: weights + gradients + AdamW + activations) | {_gib(est['total'])} "
+        f"(weights {_gib(est['weights'])}, gradients {_gib(est['gradients'])}, AdamW {_gib(est['optimizer'])}, "
+        f"activations ~{_gib(est['activations'])}) |",
+        f"| peak resident memory of the process (host) | {_gib(out.get('peak_rss_bytes'))} |", "",
+        "The estimate counts the weights the edit trains; the measurement also holds the base policy in float32 and "
+        "the runtime copy the edited one is made from, as an edit run does. "
+        + ("After the steps the edited policy, finalized, has the base's network (the same state-dict keys, shapes "
+           "and dtypes)." if out.get("same_network") else "The finalized edited policy is **not** the base's "
+                                                          "network."), "",
+    ]
+    if notes:
+        md += notes + [""]
+    return "\n".join(md)
+
+
 def render(out: dict, name: str) -> str:
+    if out.get("benchmark") == "pi05_gpu_edit":
+        return render_pi05_gpu(out, name)
     m, code = out["machine"], out.get("code") or {}
     notes: list[str] = []
     commit = code_cell(out, notes, name) if code else "not recorded"
