@@ -382,6 +382,7 @@ def publish_policy(p: Prepared, method: EditMethod, policy, target, metrics: dic
         "environment": p.environment,
         "metrics": metrics,
     }
+
     def save(d: Path) -> list[str]:
         with saved_dtypes(policy, p.file_dtypes):  # the checkpoint's own dtypes
             return r.backbone.save(policy, d)

@@ -42,17 +42,18 @@ def render_pi05_gpu(out: dict, name: str) -> str:
     lora = f"LoRA rank {rt['lora']['rank']}" if rt.get("lora") else "no LoRA"
     trainable = rt["trainable"] if isinstance(rt["trainable"], str) else ", ".join(rt["trainable"])
     peak = out.get("peak_memory_bytes")
+    tiny = " A tiny model (the script checked on the CPU), not π0.5 at full width." if out.get("tiny") else ""
+    ckpt = "on" if rt["gradient_checkpointing"] else "off"
     md = [
         f"# Benchmark `{name}`: MoRE edit steps of π0.5 at full width, reduced depth", "",
         f"Machine: {m['device']} ({m['device_type']}), torch {m['torch']}"
         + (f", CUDA {m['cuda']}" if m.get("cuda") else "") + f". Command: `{out['command']}` ({out['date']}; code "
-        f"{commit}).{' A tiny model (the script checked on the CPU), not π0.5 at full width.' if out.get('tiny') else ''}",
-        "",
+        f"{commit}).{tiny}", "",
         f"Model: {mod['depth']} Gemma layers per stack (π0.5: 18), {mod['vision_depth']} SigLIP layers (27), widths "
         f"{mod['width']} / {mod['expert_width']}, vocabulary {mod['vocab_size']:,}, {mod['cameras']} cameras at "
         f"{mod['image_size']} px ({mod['prefix_tokens']} prefix tokens), chunks of {mod['chunk_size']}; "
         f"{out['parameters'] / 1e6:,.1f} M parameters, {out['trained_parameters'] / 1e6:,.2f} M trained. "
-        f"Runtime: {rt['device']}, {rt['dtype']}, gradient checkpointing {'on' if rt['gradient_checkpointing'] else 'off'}, "
+        f"Runtime: {rt['device']}, {rt['dtype']}, gradient checkpointing {ckpt}, "
         f"trainable {trainable}, {lora}. Synthetic observations; weights from the model's initialisation.", "",
         "| quantity | value |", "|---|---|",
         f"| edit steps (retain + redirect, batch {out['batch_size_per_term']} each), after one warm-up step | "

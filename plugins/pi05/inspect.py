@@ -202,7 +202,8 @@ def task_mismatches(plan: LoadPlan, obs_shapes: dict[str, tuple], action_dim: in
     cfg, d = plan.config, plan.directory
     out = []
     cams = sorted(k for k, s in obs_shapes.items() if len(s) == 3 and s[-1] == 3)
-    hint = "map the checkpoint's cameras to the task's with policy.options.overrides.image_keys (one task key per camera, in the checkpoint's order)"
+    hint = ("map the checkpoint's cameras to the task's with policy.options.overrides.image_keys (one task key per "
+            "camera, in the checkpoint's order)")
     present = [k for k in cfg.image_keys if k in obs_shapes]
     for key in cfg.image_keys:
         if key not in obs_shapes:
