@@ -61,3 +61,49 @@ def test_no_finite_held_out_value_is_an_error():
     module, train_step, held_out, _ = _problem([float("nan")] * 3)
     with pytest.raises(RuntimeError, match="NaN or infinite"):
         fine_tune(module, train_step, held_out, steps=3, val_every=1, lr=0.1)
+
+
+def test_more_edit_patience_stops_early_and_keeps_the_best(tmp_path):
+    """``edit.patience``: the MoRE edit stops after that many held-out checks without a new best, keeping the best
+    checkpoint; without it every step runs (the paper's schedule)."""
+    import torch
+
+    from more_framework.data.windows import Windows
+    from more_framework.method.classifier import ModeClassifier
+    from more_framework.method.edit import EditSettings, run_edit
+
+    torch.manual_seed(0)
+
+    class Tiny(torch.nn.Module):
+        n_obs_steps, horizon, n_action_steps = 1, 2, 1
+
+        def __init__(self):
+            super().__init__()
+            self.lin = torch.nn.Linear(3, 4)
+
+        def editable_parameters(self):
+            return list(self.parameters())
+
+        def bc_loss(self, batch, generator=None):
+            return ((self.lin(batch["obs"]["state"][:, 0]) - batch["action"].flatten(1)) ** 2).mean(1)
+
+    class Feat:
+        def features(self, policy, batch, generator=None):
+            return policy.lin(batch["obs"]["state"][:, 0])
+
+    def windows(n, mode):
+        return Windows(obs={"state": torch.randn(n, 1, 3)}, action=torch.randn(n, 2, 2),
+                       mode=torch.full((n,), mode), episode=torch.arange(n), step=torch.zeros(n, dtype=torch.long))
+
+    des, und = windows(64, 0), windows(64, 1)
+    clf = ModeClassifier(4, 2, hidden=8, blocks=1)
+    target = torch.tensor([True, False])
+    full = run_edit(Tiny(), Feat(), clf, des, und, windows(16, 0), windows(16, 1), target,
+                    EditSettings(steps=60, val_every=5, lr=5e-1, batch_size=16), seed=0)
+    assert full.steps_run == 60
+    early = run_edit(Tiny(), Feat(), clf, des, und, windows(16, 0), windows(16, 1), target,
+                     EditSettings(steps=60, val_every=5, lr=5e-1, batch_size=16, patience=1), seed=0)
+    checks = [h["val_loss"] for h in early.history if h["step"] > 0]
+    assert early.steps_run < 60 and early.steps_run == early.history[-1]["step"]
+    assert checks[-1] >= min(checks[:-1])  # it stopped on a check that brought no new best
+    assert early.best_val_loss == min(checks) and early.best_step <= early.steps_run

@@ -32,6 +32,7 @@ class EditSettings:
     retain: bool = True
     redirect: bool = True
     ema: float | None = None
+    patience: int | None = None  # held-out checks without a new best before the edit stops (None: all steps)
 
 
 @dataclass
@@ -41,6 +42,7 @@ class EditResult:
     best_val_loss: float
     history: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
+    steps_run: int | None = None
 
 
 def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
@@ -105,8 +107,9 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     # the base policy (step 0) is reported but is not a candidate: the result is always an edited checkpoint;
     # with EMA on (as in the backbones' training recipe) the checkpoints are the EMA weights
     r = fine_tune(policy, train_step, held_out, steps=s.steps, val_every=s.val_every, params=params, lr=s.lr,
-                  weight_decay=s.weight_decay, ema_decay=s.ema, eval_at_start=True, description=description)
+                  weight_decay=s.weight_decay, ema_decay=s.ema, eval_at_start=True, patience=s.patience,
+                  description=description)
     for p in policy.parameters():
         p.requires_grad_(True)
     policy.eval()
-    return EditResult(policy, r.best_step, r.best_value, r.history, r.wall_s)
+    return EditResult(policy, r.best_step, r.best_value, r.history, r.wall_s, r.steps_run)

@@ -38,6 +38,9 @@ class EditSection(_Strict):
     val_every: int = Field(default=25, ge=1)
     ema: float | None = Field(default=None, gt=0, lt=1, description="EMA decay of the edited weights "
                               "(checkpoints are the EMA weights); none by default")
+    patience: int | None = Field(default=None, ge=1, description="stop after this many held-out checks (every "
+                                 "val_every steps) without a new best; none by default (all steps, as in the "
+                                 "paper); the best checkpoint so far is kept either way")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
 
