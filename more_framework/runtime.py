@@ -176,6 +176,24 @@ def inject_lora(policy: nn.Module, targets: list[str], lora, seed: int) -> list[
             if any(n.startswith(f"{t}.lora_A.") or n.startswith(f"{t}.lora_B.") for t in targets)]
 
 
+def runtime_counts(policy: nn.Module, runtime: RuntimeSection, source: str = "<spec>") -> tuple[int, int, int]:
+    """``(parameters, trained, adapters)`` of the runtime policy :func:`prepare_policy` would make of ``policy``,
+    counted without making it (``policy`` may live on the meta device; LoRA needs no peft here): all its parameters
+    (the adapters included), those its ``editable_parameters()`` returns, and the LoRA adapter parameters (``r``
+    times ``in + out`` features per adapted ``nn.Linear``, peft's ``A`` and ``B``). With the defaults (the base
+    policy itself), the policy's own ``editable_parameters()``."""
+    total = sum(p.numel() for p in policy.parameters())
+    if only_device(runtime):
+        return total, sum(p.numel() for p in policy.editable_parameters()), 0
+    sizes = dict((n, p.numel()) for n, p in policy.named_parameters())
+    names = trainable_names(policy, runtime, source)
+    if runtime.lora is None:
+        return total, sum(sizes[n] for n in names), 0
+    layers = [policy.get_submodule(t) for t in lora_targets(policy, names, runtime.lora, source)]
+    adapters = sum(runtime.lora.rank * (m.in_features + m.out_features) for m in layers)
+    return total + adapters, adapters, adapters
+
+
 def _runtime_editable(self) -> list[nn.Parameter]:
     """``editable_parameters()`` of a runtime policy: what ``runtime.trainable`` (or LoRA) selected."""
     wanted = set(self.__dict__[STATE_ATTR].editable)

@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import pi05_memory
 from doc_blocks import replace_in_text
 from record_tables import code_cell, minutes, rate, report
 
@@ -524,7 +525,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
             ROOT / "README.md": [("readme", "", readme_block())],
             ROOT / "docs" / "zoo.md": [("entries", "", entries_block()),
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
-            ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())]}
+            ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
+            ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())]}
 
 
 def rendered() -> dict[Path, str]:

@@ -472,6 +472,45 @@ def test_spec_validate_prints_the_mismatches_and_the_memory_estimate(tmp_path):
     assert _flat("(batch 64, gradient checkpointing;") in out  # MoRE's retain and redirect batches, 32 each
 
 
+@pytest.mark.parametrize("row", [0, 3, 4, 5])
+def test_the_pi05_memory_table_of_the_docs_is_what_spec_validate_prints(tmp_path, row):
+    """docs/pi05.md's generated table (scripts/pi05_memory.py, a model on the meta device) and `more spec
+    validate`'s memory line (the loaded policy, its runtime copy) give the same counts and bytes, at tiny scale."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import pi05_memory
+
+    from more_framework.inspect import estimate_edit_memory, gib, inspect_checkpoint
+    from more_framework.runtime import memory_estimate
+
+    label, overrides = pi05_memory.ROWS[row]
+    if any(o.startswith("runtime.lora") for o in overrides):
+        pytest.importorskip("peft")
+    d = knife_checkpoint(tmp_path / "ckpt")
+    spec = load_spec(KNIFE, [*overrides, f"policy.checkpoint={d}"])
+    resolved = resolve_spec(spec)
+    base = Pi05Backbone().load(d)
+    runtime_base = prepare_policy(base, spec.runtime)
+    line = memory_estimate(resolved, spec, runtime_base if runtime_base is not base else None)
+    r = pi05_memory.memory_row(base.config, label, overrides, device="cpu")
+    assert r.trained < r.parameters and r.memory.activations > 0
+    rt = spec.runtime  # the same bytes, not only the same rounded GiB: `more inspect`'s summary, the runtime copy
+    summary = inspect_checkpoint(d, device="cpu", dtype=rt.dtype, batch_size=r.batch,
+                                 gradient_checkpointing=rt.gradient_checkpointing, backbone="pi05")
+    if runtime_base is base:
+        n, t = summary.parameters, summary.trainable_parameters
+    else:
+        n = sum(p.numel() for p in runtime_base.parameters())
+        t = sum(p.numel() for p in runtime_base.editable_parameters())
+    assert (r.parameters, r.trained) == (n, t)
+    assert r.memory.to_dict() == estimate_edit_memory(n, t, dtype=rt.dtype, device="cpu",
+                                                      activations=summary.memory.activations).to_dict()
+    for part in (f"~{gib(r.memory.total)} for the edit on cpu in {spec.runtime.dtype}", f"weights {gib(r.memory.weights)}",
+                 f"gradients {gib(r.memory.gradients)}", f"AdamW {gib(r.memory.optimizer)}",
+                 f"activations ~{gib(r.memory.activations)} (batch {r.batch}",
+                 f"{r.trained:,} of {r.parameters:,} parameters trained"):
+        assert part in line, (part, line)
+
+
 # ------------------------------------------------------------------------------------------------ the benchmark
 def test_the_gpu_benchmark_runs_at_tiny_scale(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
