@@ -124,8 +124,8 @@ def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
     moved = base_now(rep)
     if moved:
         cell += " ‡"
-        notes.append(f"‡ {label}: edited {rep['base']['checkpoint']}; {moved[0]} now names {moved[1]} "
-                     "(a re-run edits that one).")
+        notes.append(f"‡ {label}: its run loaded the base {rep['base']['checkpoint']}; {moved[0]} now names {moved[1]} "
+                     "(a re-run uses that one).")
     return cell
 
 

@@ -9,10 +9,12 @@ M=.venv/bin/more
 $M apply specs/knife_handover.yaml publish.enabled=false --record readme_knife_handover
 # docs/zoo.md: every shipped entry on its task's evaluation split (and Push-T's wider one)
 for ref in knife_handover/pi05-base@1 knife_handover/pi05-more-handle_first@1 push_wall/dp-base@1 \
-           push_pillars/dp-base@1 push_t/dp-base@1; do
+           push_pillars/dp-base@1 push_t/dp-base@1 push_t/dp-base@2; do
   $M zoo evaluate $ref --record "zoo_$(echo ${ref%@*} | tr / _)_v${ref#*@}"
 done
-$M zoo evaluate push_t/dp-base@1 --split eval_wide --record zoo_push_t_dp-base_v1_eval_wide
+for v in 1 2; do
+  $M zoo evaluate push_t/dp-base@$v --split eval_wide --record zoo_push_t_dp-base_v${v}_eval_wide
+done
 # docs/results.md, learned labeler: one record per task with a dataset on disk
 .venv/bin/python scripts/labeler_agreement.py
 # benchmarks/results

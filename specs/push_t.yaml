@@ -11,7 +11,7 @@ task:
 
 policy:
   backbone: diffusion_policy
-  checkpoint: zoo:push_t/dp-base@1
+  checkpoint: zoo:push_t/dp-base@2
 
 features:
   name: dp_action_reconstruction

@@ -9,7 +9,7 @@ task:
   name: push_t
 policy:
   backbone: diffusion_policy
-  checkpoint: zoo:push_t/dp-base@1
+  checkpoint: zoo:push_t/dp-base@2
 features:
   name: dp_action_reconstruction
 labeler:

@@ -18,6 +18,9 @@ from more_framework.zoo.store import ZooStore
 from more_plugins.diffusion_policy.backbone import DiffusionPolicyBackbone
 from more_plugins.push_t.task import PushTTask
 
+#: the tiny base these tests train into their own zoo (the shipped spec names the repository zoo's version)
+TINY_BASE = "policy.checkpoint=zoo:push_t/dp-base@1"
+
 ROOT = Path(__file__).resolve().parent.parent
 TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
 
@@ -51,7 +54,7 @@ def test_more_train_publishes_a_base_policy_with_provenance(workspace):
 def test_tiny_edit_end_to_end(workspace):
     ws, _ = workspace
     spec = load_spec(ROOT / "specs/push_t.yaml", [
-        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+        f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
         "classifier.max_epochs=3", "classifier.feature_draws=1", "edit.steps=8", "edit.val_every=4",
         "edit.gamma=1.0", "eval.seeds=3", "eval.latency_repeats=3", "task.options.max_episode_steps=24",
         f"output_dir={ws / 'run'}"])
@@ -104,7 +107,7 @@ def test_cli_apply_prints_report_paths(workspace):
     env = dict(os.environ, MORE_PROGRESS="0")
     # the editing demonstrations do not exist yet: the spec says how to generate them
     r = subprocess.run([sys.executable, "-m", "more_framework.cli", "apply", str(ROOT / "specs/push_t.yaml"),
-                        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'generated'}", "data.per_mode=null",
+                        f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'generated'}", "data.per_mode=null",
                         "data.generate={per_mode: {left: 3, right: 3}, seed: 7}",
                         "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1",
                         "edit.steps=2", "edit.ema=0.9", "eval.seeds=2", "eval.latency_repeats=2", "eval.record_rerun=false",
@@ -186,7 +189,7 @@ def test_compare_methods_end_to_end(workspace):
 
     ws, _ = workspace
     spec = load_spec(ROOT / "specs/push_t.yaml", [
-        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+        f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
         "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4",
         "edit.val_every=2", "eval.seeds=3", "eval.latency_repeats=3", "task.options.max_episode_steps=16",
         f"output_dir={ws / 'cmp'}"])

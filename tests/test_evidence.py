@@ -80,7 +80,7 @@ def test_a_record_is_marked_when_its_spec_now_names_another_base():
     rep.update(base={"checkpoint": "push_t/dp-base@0"}, _command="more apply specs/push_t.yaml name=x --record x")
     notes = []
     assert record_tables.code_cell(rep, notes, "MoRE row").endswith("‡")
-    assert notes and "edited push_t/dp-base@0; specs/push_t.yaml now names push_t/dp-base@" in notes[0]
+    assert notes and "loaded the base push_t/dp-base@0; specs/push_t.yaml now names push_t/dp-base@" in notes[0]
     # the base it names now, or an override in the command that named the one it ran: not marked
     from omegaconf import OmegaConf
 

@@ -22,6 +22,9 @@ from more_framework.spec.loader import load_spec
 from more_framework.zoo.store import ZooStore
 from more_plugins.push_t.task import PushTTask
 
+#: the tiny base these tests train into their own zoo (the shipped spec names the repository zoo's version)
+TINY_BASE = "policy.checkpoint=zoo:push_t/dp-base@1"
+
 ROOT = Path(__file__).resolve().parent.parent
 TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
 COMMON = ["targets=[[left]]", "data.per_mode={left: 5, right: 5}", "eval.seeds=2", "eval.latency_repeats=1",
@@ -71,7 +74,7 @@ def base(tmp_path_factory, train_tiny_base):
 
 
 def _run(ws: Path, name: str) -> dict:
-    spec = load_spec(ROOT / "specs/push_t.yaml", [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *COMMON,
+    spec = load_spec(ROOT / "specs/push_t.yaml", [f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'demos'}", *COMMON,
                                                  *RUNS[name], f"output_dir={ws / name}"])
     res = run_spec(spec)
     rep = json.loads(res.report_json.read_text())

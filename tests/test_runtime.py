@@ -41,6 +41,9 @@ from more_plugins.pi05.config import Pi05Config
 from more_plugins.pi05.features import VLAPrefixPool
 from more_plugins.pi05.policy import Pi05Policy
 
+#: the tiny base these tests train into their own zoo (the shipped spec names the repository zoo's version)
+TINY_BASE = "policy.checkpoint=zoo:push_t/dp-base@1"
+
 ROOT = Path(__file__).resolve().parent.parent
 PUSH_T = ROOT / "specs" / "push_t.yaml"
 KNIFE = ROOT / "specs" / "knife_handover.yaml"
@@ -561,7 +564,7 @@ def test_a_bfloat16_edit_through_the_engine_publishes_the_base_network(dp_worksp
 
     ws = dp_workspace
     spec = load_spec(PUSH_T, [
-        f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", "targets=[[left]]", "data.per_mode={left: 4, right: 4}",
+        f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'demos'}", "targets=[[left]]", "data.per_mode={left: 4, right: 4}",
         "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4", "edit.val_every=2",
         "edit.gamma=1.0", "eval.seeds=2", "eval.latency_repeats=1", "eval.record_rerun=false",
         "task.options.max_episode_steps=8", *overrides, f"output_dir={ws / method}"])
