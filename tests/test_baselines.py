@@ -86,8 +86,19 @@ def test_dynaguide_guidance_steers_sampling_toward_the_desired_outcome(bimodal):
         frac = up_fraction(steered)
         achieved = frac if desired == "up" else 1 - frac
         assert achieved > max(0.8, (unguided if desired == "up" else 1 - unguided) + 0.2)
-    # guidance changes inference only: the wrapped policy's weights are untouched, and it costs more calls
+    # guidance changes inference only: the wrapped policy's weights are untouched, and it costs more: the guided
+    # sampler runs the denoiser several times per step (counted calls, not a timing)
     assert steered.editable_parameters() == []
+    calls = []
+    hook = bimodal.model.register_forward_hook(lambda *_: calls.append(1))
+    try:
+        obs = {k: v[:1] for k, v in w.obs.items()}
+        bimodal.predict_action_chunk(obs)
+        base_calls = len(calls)
+        steered.predict_action_chunk(obs)
+    finally:
+        hook.remove()
+    assert base_calls == bimodal.config.num_inference_steps and len(calls) - base_calls >= 2 * base_calls
 
 
 class _FirstActionMean(nn.Module):

@@ -202,8 +202,9 @@ def test_compare_methods_end_to_end(workspace):
     for name in ("more", "cpl", "dynaguide", "filtered_retrain"):
         assert rows[name]["per_target"]["left"]["n"] == 3
         assert 0 <= rows[name]["sr"]["avg"] <= rows[name]["tcr"]["avg"] <= 100
-    # guided sampling runs the denoiser several times per step: clearly slower than the base policy
-    assert rows["dynaguide"]["latency_ratio"] > 1.5
+    # its latency was measured (how much more guided sampling computes is checked by counting denoiser calls in
+    # tests/test_baselines.py: timings belong in benchmarks/, not in assertions on a shared machine)
+    assert rows["dynaguide"]["latency_ratio"] > 0
     for k in ("json", "markdown", "plot", "rollouts"):
         assert Path(rep["paths"][k]).stat().st_size > 0
     assert "| dynaguide | steered |" in Path(rep["paths"]["markdown"]).read_text()

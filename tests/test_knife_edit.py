@@ -98,5 +98,5 @@ def test_compare_runs_cpl_and_dynaguide_on_the_vla(ws):
     assert rows["cpl"]["kind"] == "edited" and rows["dynaguide"]["kind"] == "steered"
     for name in ("cpl", "dynaguide"):
         assert rows[name]["per_target"]["handle_first"]["n"] == 2
-    # two expert passes and a dynamics-model gradient per Euler step: slower than the base VLA
-    assert rows["dynaguide"]["latency_ratio"] > 1.2
+    # its latency was measured (a timing is not asserted on a shared machine: benchmarks/ measure it)
+    assert rows["dynaguide"]["latency_ratio"] > 0
