@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_render import render  # noqa: E402
 
+from more_framework.atomic import write_text_atomic  # noqa: E402
 from more_framework.data.text import encode_instruction  # noqa: E402
 from more_framework.inspect import estimate_edit_memory  # noqa: E402
 from more_framework.method.classifier import ModeClassifier  # noqa: E402
@@ -107,6 +108,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--lr", type=float, default=2.5e-5)
     ap.add_argument("--name", default="pi05_gpu", help="record name: <results-dir>/<name>.json and .md")
     ap.add_argument("--results-dir", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing record of that name")
     a = ap.parse_args(argv)
     if a.tiny:
         a.device, a.dtype = a.device or "cpu", a.dtype or "float32"
@@ -122,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     runtime = RuntimeSection(device=a.device, dtype=a.dtype, gradient_checkpointing=not a.no_gradient_checkpointing,
                              trainable=groups[0] if len(groups) == 1 else groups,
                              lora=None if a.lora_rank is None else {"rank": a.lora_rank})
+    res_dir = Path(a.results_dir)
+    record = res_dir / f"{a.name}.json"
+    if record.exists() and not a.overwrite:  # checked before any work; a record is never replaced silently
+        print(f"{record} exists: choose another --name, or pass --overwrite")
+        return 2
     device = resolve_device(runtime.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         print("this benchmark needs a CUDA device (or --tiny for the CPU)")
@@ -206,11 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d"),
         "code": code, "started": started, "modules_used": modules_used(),
     }
-    res_dir = Path(a.results_dir)
     res_dir.mkdir(parents=True, exist_ok=True)
-    (res_dir / f"{a.name}.json").write_text(json.dumps(out, indent=1, default=float) + "\n")
+    write_text_atomic(record, json.dumps(out, indent=1, default=float) + "\n", replace=a.overwrite)
     md = render(out, a.name)
-    (res_dir / f"{a.name}.md").write_text(md)
+    write_text_atomic(res_dir / f"{a.name}.md", md, replace=True)  # the page is rendered from the record
     print(md)
     return 0
 

@@ -520,6 +520,9 @@ def test_the_gpu_benchmark_runs_at_tiny_scale(tmp_path):
     import bench_pi05_gpu
 
     assert bench_pi05_gpu.main(["--tiny", "--results-dir", str(tmp_path), "--name", "tiny"]) == 0
+    before = (tmp_path / "tiny.json").read_text()
+    assert bench_pi05_gpu.main(["--tiny", "--results-dir", str(tmp_path), "--name", "tiny"]) == 2  # refused first
+    assert (tmp_path / "tiny.json").read_text() == before
     rec = json.loads((tmp_path / "tiny.json").read_text())
     assert rec["benchmark"] == "pi05_gpu_edit" and rec["tiny"] and rec["steps"] == 2
     assert rec["steps_per_s"] > 0 and rec["peak_rss_bytes"] > 0 and rec["same_network"]
