@@ -14,6 +14,7 @@ field, then re-raises.
 
 from __future__ import annotations
 
+import copy
 import fcntl
 import json
 import os
@@ -438,6 +439,8 @@ def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, targ
     r, spec = p.resolved, p.resolved.spec
     out = method.apply(ctx, target, seed)
     if p.finalize and method.kind == "edited":  # the base's network again: adapters merged, the checkpoint's dtypes
+        if out.policy is ctx.base:  # finalizing works in place: never on the runtime base the next targets edit
+            out.policy = copy.deepcopy(out.policy)
         out.policy = finalize_policy(out.policy, p.base, p.file_dtypes)
     t = time.time()
     eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=seed,

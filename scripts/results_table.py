@@ -447,11 +447,9 @@ def _command_of(prov: dict) -> str:
 
 def _parameters(entry) -> str:
     """The entry's parameter count from its safetensors headers (no weights read)."""
-    from more_framework.inspect import read_safetensors_header
+    from more_framework.inspect import read_weights_header
 
-    n = 0
-    for f in sorted(entry.path.glob("*.safetensors")):
-        n += sum(t.numel for t in read_safetensors_header(f)[0].values())
+    n = sum(t.numel for t in read_weights_header(entry.path)[0].values())
     return f"{n / 1e6:.2f} M" if n else ""
 
 
@@ -468,13 +466,15 @@ def _code_of(prov: dict) -> str:
 def entries_block() -> str:
     """Every shipped entry: kind, what it is (its spec's description), size, the command and code that made it,
     and which of the repository's specs use it, all read from the store and the specs."""
+    from omegaconf import OmegaConf
+
     from more_framework.zoo.store import ZooStore
 
     uses: dict[str, list[str]] = {}
     for spec in sorted((ROOT / "specs").glob("*.yaml")):
-        for line in spec.read_text().splitlines():
-            if line.strip().startswith("checkpoint:") and "zoo:" in line:
-                uses.setdefault(line.split("zoo:", 1)[1].split()[0], []).append(f"`specs/{spec.name}`")
+        ckpt = str(OmegaConf.select(OmegaConf.load(spec), "policy.checkpoint") or "")
+        if ckpt.startswith("zoo:"):
+            uses.setdefault(ckpt.removeprefix("zoo:"), []).append(f"`specs/{spec.name}`")
     lines = ["| reference | kind | what | parameters | made by | code | used by |", "|---|---|---|---|---|---|---|"]
     for entry in ZooStore(ROOT / "zoo").list():
         prov = entry.provenance

@@ -90,5 +90,3 @@ __all__ = [
     "SamplerGuidance", "GuidedPolicy", "guidance_metric", "metric_gradient",
     *_LAZY,
 ]
-__all__ = ["hookimpl", "hookspec", "Backbone", "EditMethod", "MethodContext", "MethodOutput", "FeatureExtractor", "Labeler", "Policy", "Task", "PluginError",
-           "PluginInfo", "Registry", "RunReport", "default_registry", "SamplerGuidance", "GuidedPolicy"]

@@ -43,17 +43,10 @@ class Pi05Policy(Policy):
         self.action_normalizer = AffineNormalizer(config.action_dim, config.action_normalization)
 
     # --------------------------------------------------------------------------------------------- shapes
-    @property
-    def n_obs_steps(self) -> int:
-        return self.config.n_obs_steps
-
+    # n_obs_steps and n_action_steps come from the config (Policy); the horizon is π0.5's chunk size
     @property
     def horizon(self) -> int:
         return self.config.chunk_size
-
-    @property
-    def n_action_steps(self) -> int:
-        return self.config.n_action_steps
 
     @property
     def device(self) -> torch.device:
