@@ -79,21 +79,24 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
                          "every method's checkpoint under one name; put {method} in the name")
     created = create_methods(spec, methods, source, method_options)
     p = prepare(spec, source)
-    # the compared methods' packages belong to the code fingerprint taken at the start (before any of them runs)
-    p.code.setdefault("plugins", []).extend(plugin_fingerprints([m for m, _ in created]))
-    runs: list[MethodRun] = []
-    for m, _ in created:
-        console.print(f"[bold]method {m.name}[/bold] ({m.kind})")
-        runs.append(run_method(p, m, publish=publish))
-    out = p.out / "compare"
-    out.mkdir(parents=True, exist_ok=True)
-    report = compare_report(p, spec, runs, created, time.time() - t0)
-    (out / "compare.json").write_text(report.to_json())
-    _markdown(report, out / "compare.md")
-    _bar_plot(report, out / "compare.png")
-    _rollouts_plot(p, spec, runs, out / "rollouts.png")
-    report.paths = {"json": str(out / "compare.json"), "markdown": str(out / "compare.md"),
-                    "plot": str(out / "compare.png"), "rollouts": str(out / "rollouts.png")}
+    try:
+        # the compared methods' packages belong to the code fingerprint taken at the start (before any of them runs)
+        p.code.setdefault("plugins", []).extend(plugin_fingerprints([m for m, _ in created]))
+        runs: list[MethodRun] = []
+        for m, _ in created:
+            console.print(f"[bold]method {m.name}[/bold] ({m.kind})")
+            runs.append(run_method(p, m, publish=publish))
+        out = p.out / "compare"
+        out.mkdir(parents=True, exist_ok=True)
+        report = compare_report(p, spec, runs, created, time.time() - t0)
+        (out / "compare.json").write_text(report.to_json())
+        _markdown(report, out / "compare.md")
+        _bar_plot(report, out / "compare.png")
+        _rollouts_plot(p, spec, runs, out / "rollouts.png")
+        report.paths = {"json": str(out / "compare.json"), "markdown": str(out / "compare.md"),
+                        "plot": str(out / "compare.png"), "rollouts": str(out / "rollouts.png")}
+    finally:
+        p.release()
     return report
 
 

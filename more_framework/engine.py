@@ -112,16 +112,22 @@ class Prepared:
     #: the base checkpoint's dtype per tensor; edited policies are finalized into them when ``finalize`` is set
     file_dtypes: dict = field(default_factory=dict)
     finalize: bool = False
+    #: torch's thread count before the run set ``runtime.threads``; :meth:`release` restores it
+    threads_before: int | None = None
 
     @property
     def edit_base(self) -> torch.nn.Module:
         return self.runtime_base if self.runtime_base is not None else self.base
 
     def release(self) -> None:
-        """Release the output directory's lock (also released when this object is collected)."""
+        """Release the output directory's lock (also released when this object is collected) and restore torch's
+        thread count."""
         if self.lock is not None:
             self.lock.close()
             self.lock = None
+        if self.threads_before is not None:
+            torch.set_num_threads(self.threads_before)
+            self.threads_before = None
 
 
 @dataclass
@@ -143,6 +149,9 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     """Resolve, claim the output directory, load the base policy and the editing data, evaluate the base policy.
     A failure after the claim writes a failure report, releases the directory and re-raises."""
     r = resolved or resolve_spec(spec, source=source)
+    threads_before = torch.get_num_threads()
+    if spec.runtime.threads is not None:  # for this run: restored by Prepared.release()
+        torch.set_num_threads(spec.runtime.threads)
     # the fingerprint of the code that computes this run's numbers, taken before any of it runs
     code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -167,9 +176,11 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         write_failure_report(out, spec, r, err, "loading the base policy and editing data, evaluating the base",
                              code=code, started=started, spec_dict=spec_dict, timing=timing)
         lock.close()
+        torch.set_num_threads(threads_before)
         raise
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
-                    environment_info(), started, lock, loaded.runtime_base, loaded.file_dtypes, loaded.finalize)
+                    environment_info(), started, lock, loaded.runtime_base, loaded.file_dtypes, loaded.finalize,
+                    threads_before)
 
 
 @dataclass

@@ -76,9 +76,95 @@ def render_pi05_gpu(out: dict, name: str) -> str:
     return "\n".join(md)
 
 
+def _goal(ratio: float, goal: float = 1.3) -> str:
+    return f"**{ratio:.2f}** ({'within' if ratio <= goal else 'above'} the goal of {goal})"
+
+
+def render_overhead(out: dict, name: str) -> str:
+    """The page of a `benchmarks/bench_overhead.py` record: edit step alone vs whole edit, simulator + policy
+    alone vs evaluation, and the scaling rows (the plots are in NAME.png)."""
+    m, e, ev, sc = out["machine"], out["edit"], out["eval"], out["scaling"]
+    notes: list[str] = []
+    commit = code_cell(out, notes, name) if out.get("code") else "not recorded"
+    st = e["step_alone"]
+    steps = e["steps_run"] or e["steps"]
+    quick = " A `--quick` run (a check of the script, not a result)." if out.get("quick") else ""
+    md = [
+        f"# Benchmark `{name}`: where the time of a MoRE edit of `{out['spec']}` toward `{out['target']}` goes", "",
+        f"Machine: {m['cpu']}, {m['cpus']} cores, {m['torch_threads']} torch threads, torch {m['torch']} (1-minute "
+        f"load average {m['load_average_1min_at_start']:.1f} at the start, {m['load_average_1min_at_end']:.1f} at "
+        f"the end: wall times include any concurrent work). Base policy `{out['base']}` "
+        f"({out['parameters'] / 1e6:.2f} M parameters). Command: `{out['command']}` ({out['date']}; code "
+        f"{commit}).{quick}", "",
+        "| quantity | value |", "|---|---|",
+        f"| edit step alone (retain + redirect, batch {e['batch_size']} per term; median of {st['repeats']}) | "
+        f"{1e3 * st['median_s']:.0f} ms |",
+        f"| whole edit: {steps} of {e['steps']} steps, held-out check every {e['val_every']} | "
+        f"{e['edit_wall_s']:.1f} s |",
+        f"| engine overhead: whole edit / (steps x step alone) | {_goal(e['overhead_ratio'])} |",
+        f"| classifier fit (feature caching + training) | {e['classifier_fit_s']:.1f} s |",
+        f"| evaluation: {ev['rollouts']} closed-loop rollouts ({ev['env_steps']} env steps), in-process | "
+        f"{ev['wall_s']:.1f} s |",
+        f"| simulator alone (recorded actions, lock-step) / policy alone ({ev['policy_calls']} batched calls) | "
+        f"{ev['simulator_s']:.1f} s / {ev['policy_s']:.1f} s |",
+        f"| evaluation overhead: evaluation / (simulator + policy) | {_goal(ev['overhead_ratio'])} |", "",
+        f"![scaling]({name}.png)", "",
+        "Whole-edit time vs editing-data size (the spec's per-mode counts scaled; "
+        f"{sc['edit_vs_data'][0]['steps_run'] if sc['edit_vs_data'] else '-'} edit steps each):", "",
+        "| per-mode episodes | train / held-out windows | classifier fit s | edit wall s |", "|---|---|---|---|",
+    ]
+    for row in sc["edit_vs_data"]:
+        pm = ", ".join(f"{k} {v}" for k, v in row["per_mode"].items())
+        md.append(f"| {pm} | {row['train_windows']} / {row['val_windows']} | {row['classifier_fit_s']:.1f} | "
+                  f"{row['edit_wall_s']:.1f} |")
+    md += ["", "Edit-step time vs model size (the backbone's layers narrower or wider, fresh weights):", "",
+           "| layer widths | parameters | edit step ms |", "|---|---|---|"]
+    for row in sc["step_vs_model"]:
+        md.append(f"| {row['down_dims']} | {row['parameters'] / 1e6:.2f} M | {1e3 * row['median_s']:.0f} |")
+    md += ["", "Evaluation time vs rollouts and simulator worker processes (0: in-process):", "",
+           "| rollouts | workers | env steps | wall s |", "|---|---|---|---|"]
+    for row in sc["eval_vs_rollouts"]:
+        md.append(f"| {row['rollouts']} | {row['workers']} | {row['env_steps']} | {row['wall_s']:.1f} |")
+    md.append("")
+    if notes:
+        md += notes + [""]
+    return "\n".join(md)
+
+
+def plot_overhead(out: dict, path: Path) -> Path:
+    """Three small panels from an overhead record: edit time vs data, step time vs parameters, eval time vs
+    rollouts per worker count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = out["scaling"]
+    fig, ax = plt.subplots(1, 3, figsize=(11, 3.2))
+    d = sc["edit_vs_data"]
+    ax[0].plot([r["train_windows"] for r in d], [r["edit_wall_s"] for r in d], "o-", label="edit")
+    ax[0].plot([r["train_windows"] for r in d], [r["classifier_fit_s"] for r in d], "s--", label="classifier fit")
+    ax[0].set(xlabel="train windows", ylabel="s", title="edit vs editing data")
+    ax[0].legend(fontsize=8)
+    mrow = sc["step_vs_model"]
+    ax[1].plot([r["parameters"] / 1e6 for r in mrow], [1e3 * r["median_s"] for r in mrow], "o-")
+    ax[1].set(xlabel="parameters (M)", ylabel="ms / edit step", title="edit step vs model size")
+    for w in sorted({r["workers"] for r in sc["eval_vs_rollouts"]}):
+        rows = [r for r in sc["eval_vs_rollouts"] if r["workers"] == w]
+        ax[2].plot([r["rollouts"] for r in rows], [r["wall_s"] for r in rows], "o-", label=f"{w} workers")
+    ax[2].set(xlabel="rollouts", ylabel="s", title="evaluation vs rollouts")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def render(out: dict, name: str) -> str:
     if out.get("benchmark") == "pi05_gpu_edit":
         return render_pi05_gpu(out, name)
+    if out.get("benchmark") == "overhead":
+        return render_overhead(out, name)
     m, code = out["machine"], out.get("code") or {}
     notes: list[str] = []
     commit = code_cell(out, notes, name) if code else "not recorded"

@@ -110,10 +110,11 @@ def test_the_default_runtime_is_the_old_edit():
     spec = load_spec(PUSH_T)
     assert spec.runtime == RuntimeSection() and spec.runtime.is_default
     assert spec_to_dict(spec)["runtime"] == {"device": "cpu", "dtype": "float32", "gradient_checkpointing": False,
-                                             "trainable": "editable", "lora": None}
+                                             "trainable": "editable", "lora": None, "threads": None}
     base = tiny_policy()
     assert prepare_policy(base, spec.runtime) is base  # the methods edit the base policy itself, as before
     assert not needs_finalize(spec.runtime, base, torch_dtypes(dict.fromkeys(base.state_dict(), "F32")))
+    assert load_spec(PUSH_T, ["runtime.threads=1"]).runtime.is_default  # where it runs, not what the edit is
     # the device alone changes nothing else either
     assert prepare_policy(base, RuntimeSection(device="auto")) is base
     assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -555,7 +556,7 @@ def dp_workspace(tmp_path_factory, train_tiny_base):
 @pytest.mark.parametrize("method, overrides", [
     ("more", ["runtime.dtype=bfloat16", "runtime.lora={rank: 4, alpha: 8}"]),
     ("cpl", ["method.name=cpl", "method.options={val_every: 2, pairs: 2, val_pairs: 4}", "edit.steps=2",
-             "edit.lr=1e-3", "runtime.dtype=bfloat16", "runtime.trainable=all"]),
+             "edit.lr=1e-3", "runtime.dtype=bfloat16", "runtime.trainable=all", "runtime.threads=1"]),
 ])
 def test_a_bfloat16_edit_through_the_engine_publishes_the_base_network(dp_workspace, method, overrides):
     lora = any(o.startswith("runtime.lora") for o in overrides)
@@ -571,8 +572,12 @@ def test_a_bfloat16_edit_through_the_engine_publishes_the_base_network(dp_worksp
         "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4", "edit.val_every=2",
         "edit.gamma=1.0", "eval.seeds=2", "eval.latency_repeats=1", "eval.record_rerun=false",
         "task.options.max_episode_steps=8", *overrides, f"output_dir={ws / method}"])
+    threads = torch.get_num_threads()
     rep = json.loads(run_spec(spec).report_json.read_text())
     assert rep["method"] == method and rep["spec"]["runtime"]["dtype"] == "bfloat16"
+    # runtime.threads holds for the run (the report says so) and no longer
+    assert rep["environment"]["torch_threads"] == (spec.runtime.threads or threads)
+    assert torch.get_num_threads() == threads
     assert rep["latency"]["architecture"]["same_network"] is True
     assert rep["latency"]["flops"]["edited"] == rep["latency"]["flops"]["base"]
     store = ZooStore(ws / "zoo")

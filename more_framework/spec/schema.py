@@ -74,6 +74,9 @@ class RuntimeSection(_Strict):
         default="editable", description="what the edit may change: editable (the policy's editable_parameters()), "
         "all, or groups the backbone names (pi05: vision, projector, llm, action_expert); a list is their union")
     lora: LoraSection | None = Field(default=None, description="train low-rank adapters instead of the weights")
+    threads: int | None = Field(default=None, ge=1, description="torch's CPU threads for the run (none: torch's "
+                                "default, one per core unless OMP_NUM_THREADS says otherwise); give 1 where other "
+                                "jobs share the cores, as oversubscribed threads are much slower than one")
 
     @field_validator("device")
     @classmethod
@@ -99,8 +102,8 @@ class RuntimeSection(_Strict):
     @property
     def is_default(self) -> bool:
         """The edit runs as it always did: on the CPU in float32, every editable parameter, no LoRA, no
-        checkpointing."""
-        return self == RuntimeSection()
+        checkpointing (the thread count changes where it runs, not what the edit is)."""
+        return self.model_copy(update={"threads": None}) == RuntimeSection()
 
 
 class GenerateDemos(_Strict):
