@@ -4,7 +4,7 @@ edited policy relative to the base policy (interleaved calls in one process; mus
     python benchmarks/bench_edit.py specs/push_t.yaml left push_t
     python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover
 
-writes benchmarks/results/<name>.json (the record: numbers, machine, the code fingerprint taken at the start) and
+writes benchmarks/results/<name>.json (refused if it exists, unless --overwrite; the record: numbers, machine, the code fingerprint taken at the start) and
 <name>.md rendered from it (scripts/bench_render.py). Uses the spec's base policy and settings for one target.
 """
 
@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_render import render  # noqa: E402
 
+from more_framework.atomic import write_text_atomic  # noqa: E402
 from more_framework.engine import compare_architecture, load_editing_data, loaded_checkpoints  # noqa: E402
 from more_framework.eval.latency import compare_latency, count_flops, latency_ratio, ratio_spread  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
@@ -46,10 +47,16 @@ def cpu_name() -> str:
 
 
 def main(argv: list[str]) -> int:
+    overwrite = "--overwrite" in argv
+    argv = [a for a in argv if a != "--overwrite"]
     if len(argv) != 3:
         print(__doc__)
         return 2
     spec_path, target, name = argv
+    result = ROOT / "benchmarks" / "results" / f"{name}.json"
+    if result.exists() and not overwrite:  # refused before any work
+        print(f"{result} exists; pass --overwrite to replace it")
+        return 2
     os.environ.setdefault("MORE_PROGRESS", "0")
     spec = load_spec(ROOT / spec_path, [f"targets=[[{target}]]", "method.name=more"])
     r = resolve_spec(spec)
@@ -102,9 +109,9 @@ def main(argv: list[str]) -> int:
     res_dir = ROOT / "benchmarks" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)
     out.update(spec=spec_path, target=target)
-    (res_dir / f"{name}.json").write_text(json.dumps(out, indent=1) + "\n")
+    write_text_atomic(result, json.dumps(out, indent=1) + "\n", replace=overwrite)
     md = render(out, name)
-    (res_dir / f"{name}.md").write_text(md)
+    write_text_atomic(res_dir / f"{name}.md", md, replace=True)
     print(md)
     return 0
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Regenerate every committed benchmark result (run on an otherwise idle machine).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-.venv/bin/python benchmarks/bench_edit.py specs/push_t.yaml left push_t
-.venv/bin/python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover
+# Regenerate every committed benchmark result (run on an otherwise idle machine); replaces the committed results.
+.venv/bin/python benchmarks/bench_edit.py specs/push_t.yaml left push_t --overwrite
+.venv/bin/python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover --overwrite
+.venv/bin/python benchmarks/bench_overhead.py specs/push_t.yaml left overhead_push_t --overwrite

@@ -111,6 +111,15 @@ def _print_summary(report) -> None:
         t.add_row(row.label, ci(b, "sr"), ci(b, "tcr"), ci(e, "sr"), ci(e, "tcr"), f"{b.n} / {e.n}",
                   row.zoo_entry or "-")
     console.print(t)
+    wide = [row for row in r.targets if row.base_robust is not None and row.edited_robust is not None]
+    if wide:
+        w = Table(title=f"on the wider starts ({(r.eval.robustness or {}).get('split', '?')}): SR / TCR")
+        for c in ("target S", "base SR", "base TCR", f"{r.method} SR", f"{r.method} TCR", "rollouts"):
+            w.add_column(c)
+        for row in wide:
+            b, e = row.base_robust, row.edited_robust
+            w.add_row(row.label, ci(b, "sr"), ci(b, "tcr"), ci(e, "sr"), ci(e, "tcr"), f"{b.n} / {e.n}")
+        console.print(w)
     lat = r.latency
     if lat and lat.ratio is not None:
         cpu = f", CPU time {lat.cpu_ratio:.3f}" if lat.cpu_ratio is not None else ""

@@ -112,6 +112,8 @@ class Prepared:
     #: the base checkpoint's dtype per tensor; edited policies are finalized into them when ``finalize`` is set
     file_dtypes: dict = field(default_factory=dict)
     finalize: bool = False
+    #: per target, the base policy's rates on the wider starts of ``eval.robustness`` (empty when it is off)
+    base_robust_rows: dict[tuple, Rates] = field(default_factory=dict)
     #: torch's thread count before the run set ``runtime.threads``; :meth:`release` restores it
     threads_before: int | None = None
 
@@ -171,6 +173,7 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         seeds = list(range(spec.eval.seed_start, spec.eval.seed_start + spec.eval.seeds))
         t = time.time()
         base_eps, base_modes, base_rows = evaluate_base(r, spec, base, seeds)
+        robust_rows = evaluate_base_robust(r, spec, base)
         timing["eval_base_s"] = time.time() - t
     except BaseException as err:
         write_failure_report(out, spec, r, err, "loading the base policy and editing data, evaluating the base",
@@ -180,7 +183,7 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
         raise
     return Prepared(r, base, data, seeds, base_eps, base_modes, base_rows, spec_dict, out, timing, code,
                     environment_info(), started, lock, loaded.runtime_base, loaded.file_dtypes, loaded.finalize,
-                    threads_before)
+                    robust_rows, threads_before)
 
 
 @dataclass
@@ -236,6 +239,31 @@ def evaluate_base(r: Resolved, spec: EditSpec, base, seeds: list[int]) -> tuple[
         all_modes += [r.task.geometry_mode(e) for e in eps]
     rows = {t_: Rates(**rollout_summary([e.success for e in all_eps], all_modes, t_)) for t_ in spec.target_sets()}
     return all_eps[: len(seeds)], all_modes[: len(seeds)], rows
+
+
+def robust_seeds(spec: EditSpec) -> list[int]:
+    rb = spec.eval.robustness
+    return list(range(rb.seed_start, rb.seed_start + (rb.seeds or spec.eval.seeds))) if rb is not None else []
+
+
+def evaluate_robust(r: Resolved, spec: EditSpec, policy, sample_seed: int, label: str) -> tuple[list, list]:
+    """``policy`` on the wider starts of ``eval.robustness``: the episodes and their modes."""
+    rb = spec.eval.robustness
+    eps = rollout_policy(r.task, policy, robust_seeds(spec), split=rb.split, sample_seed=sample_seed,
+                         description=f"eval ({rb.split}): {label} (sampling seed {sample_seed})")
+    return eps, [r.task.geometry_mode(e) for e in eps]
+
+
+def evaluate_base_robust(r: Resolved, spec: EditSpec, base) -> dict[tuple, Rates]:
+    """The base policy on the wider starts, once per training seed, pooled per target ({} when it is off)."""
+    if spec.eval.robustness is None:
+        return {}
+    success, modes = [], []
+    for ts in spec.eval.training_seeds:
+        eps, m = evaluate_robust(r, spec, base, ts, "base policy")
+        success += [e.success for e in eps]
+        modes += m
+    return {t_: Rates(**rollout_summary(success, modes, t_)) for t_ in spec.target_sets()}
 
 
 def claim_output_dir(spec: EditSpec, source: str = "<spec>") -> tuple[Path, IO]:
@@ -462,6 +490,13 @@ def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, targ
                       edit={"wall_s": out.wall_s, **out.info})
     console.print(f"  {method.name} -> {target_label(target)} (seed {seed}): SR {summ.sr:.1f}  "
                   f"TCR {summ.tcr:.1f}  modes {summ.modes}")
+    if spec.eval.robustness is not None:
+        t = time.time()
+        weps, wmodes = evaluate_robust(r, spec, out.policy, seed, f"{method.name} -> {target_label(target)}")
+        eval_s += time.time() - t
+        summ.robustness = Rates(**rollout_summary([e.success for e in weps], wmodes, target))
+        console.print(f"    on {spec.eval.robustness.split}: SR {summ.robustness.sr:.1f}  "
+                      f"TCR {summ.robustness.tcr:.1f}")
     return out, eps, modes, summ, eval_s
 
 
@@ -478,8 +513,17 @@ def _pool_target(p: Prepared, target: tuple[str, ...], runs: list[SeedResult], z
     pooled = pooled_rates(sum(x.completed_in_target for x in runs), sum(x.completed for x in runs), n)
     edited = EditedRates(**pooled, sr_std_over_seeds=seed_std([x.to_dict() for x in runs], "sr"),
                          tcr_std_over_seeds=seed_std([x.to_dict() for x in runs], "tcr"), per_seed=runs)
-    return TargetRow(target=list(target), label=target_label(target), base=p.base_rows[target], edited=edited,
-                     zoo_entry=zoo_entry)
+    row = TargetRow(target=list(target), label=target_label(target), base=p.base_rows[target], edited=edited,
+                    zoo_entry=zoo_entry)
+    if p.base_robust_rows and all(x.robustness is not None for x in runs):
+        wide = [x.robustness for x in runs]
+        row.base_robust = p.base_robust_rows[target]
+        row.edited_robust = EditedRates(
+            **pooled_rates(sum(x.completed_in_target for x in wide), sum(x.completed for x in wide),
+                           sum(x.n for x in wide)),
+            sr_std_over_seeds=seed_std([x.to_dict() for x in wide], "sr"),
+            tcr_std_over_seeds=seed_std([x.to_dict() for x in wide], "tcr"))
+    return row
 
 
 def summarise(rows: list[TargetRow]) -> Summary:
@@ -563,8 +607,7 @@ def build_report(p: Prepared, method: EditMethod, mr: MethodRun, artifacts: dict
         backbone=r.backbone.name, features=r.extractor.name, labeler=r.labeler.name, method=method.name,
         method_kind=method.kind, base=BaseRef(checkpoint=r.base_ref, digest=r.base_digest),
         editing_data=p.data.summary, settings=report_settings(spec),
-        eval=EvalInfo(seeds=spec.eval.seeds, seed_start=spec.eval.seed_start,
-                      training_seeds=list(spec.eval.training_seeds), split=spec.eval.split),
+        eval=_eval_info(spec),
         targets=mr.targets, summary=mr.summary, prepare=mr.prepare_info,
         latency=Latency(**mr.latency) if mr.latency is not None else None,
         timing={**p.timing, **mr.timing, "total_s": total_s}, artifacts=artifacts, code=p.code,
@@ -572,6 +615,14 @@ def build_report(p: Prepared, method: EditMethod, mr: MethodRun, artifacts: dict
         method_settings=method_settings(method, spec))
     report.method_section = method_section(method, report)
     return report
+
+
+def _eval_info(spec: EditSpec) -> EvalInfo:
+    info = EvalInfo(seeds=spec.eval.seeds, seed_start=spec.eval.seed_start,
+                    training_seeds=list(spec.eval.training_seeds), split=spec.eval.split)
+    if spec.eval.robustness is not None:
+        info.robustness = {**spec.eval.robustness.model_dump(), "seeds": len(robust_seeds(spec))}
+    return info
 
 
 def method_settings(method: EditMethod, spec: EditSpec) -> dict:

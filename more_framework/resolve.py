@@ -150,6 +150,23 @@ def _check_task_options(spec: EditSpec, task: Task, source: str) -> None:
     for value in (raw, steps):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise SpecError(source, [f"task.options.max_episode_steps: must be an integer >= 1 (got {value!r})"])
+    _check_splits(spec, task, source)
+
+
+def _check_splits(spec: EditSpec, task: Task, source: str) -> None:
+    """Every reset split the spec names is one the task declares (a task that declares none is not checked)."""
+    known = getattr(task, "splits", None)
+    if not known:
+        return
+    named = [("eval.split", spec.eval.split)]
+    if spec.eval.robustness is not None:
+        named.append(("eval.robustness.split", spec.eval.robustness.split))
+    if getattr(spec.data, "source", None) == "rollouts":
+        named.append(("data.split", spec.data.split))
+    bad = [f"{field}: task {task.name!r} has no reset split {value!r}; its splits: {', '.join(known)}"
+           for field, value in named if value not in known]
+    if bad:
+        raise SpecError(source, bad)
 
 
 def task_shapes(task: Task, split: str = "eval") -> tuple[dict[str, tuple], int]:

@@ -155,6 +155,8 @@ class Cells:
     reports: list[dict]
     latency: str = ""
     wall_s: float | None = None
+    #: every target's rollouts from the wider starts (``eval.robustness``) pooled: (in S, completed, n)
+    wide: tuple[int, int, int] | None = None
 
     @property
     def pooled(self) -> tuple[int, int, int]:
@@ -201,7 +203,10 @@ def cells(row: Row) -> Cells | None:
     kind = "base" if row.kind == "base" else "edited"
     per = {t.label: _counts(getattr(t, kind)) for t in r.targets}
     lat = "1.00" if kind == "base" else _latency_of(r.latency)
-    return Cells(per, reps, lat, r.timing.get("total_s"))
+    wide = [getattr(t, f"{kind}_robust") for t in r.targets]
+    pooled_wide = (tuple(sum(_counts(w)[i] for w in wide) for i in range(3))
+                   if wide and all(w is not None for w in wide) else None)
+    return Cells(per, reps, lat, r.timing.get("total_s"), pooled_wide)
 
 
 def _avg_max(values: list[float]) -> str:
@@ -224,8 +229,9 @@ def _record_names(row: Row) -> str:
 
 def table(rows, paper_label="paper") -> str:
     head = ("| method | SR Avg / Max | TCR Avg / Max | SR pooled (95 % CI) | TCR pooled (95 % CI) "
-            "| per target SR / TCR (95 % CI) | rollouts per target | latency vs base | code | run time |")
-    sep = "|---|---|---|---|---|---|---|---|---|---|"
+            "| wider starts: SR / TCR pooled (95 % CI) | per target SR / TCR (95 % CI) | rollouts per target "
+            "| latency vs base | code | run time |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|---|"
     paper = any(row.paper for row in rows)
     if paper:
         head += f" {paper_label} SR | {paper_label} TCR |"
@@ -234,11 +240,12 @@ def table(rows, paper_label="paper") -> str:
     for row in rows:
         c = cells(row)
         if c is None:
-            line = f"| {row.name} | not run | | | | | | | no record | |"
+            line = f"| {row.name} | not run | | | | | | | | no record | |"
         else:
             sr, tcr, psr, ptcr, per, ns = _summary(c)
             code = "; ".join(dict.fromkeys(code_cell(r, notes, row.name) for r in c.reports))
-            line = (f"| {row.name} | {sr} | {tcr} | {psr} | {ptcr} | {per} | {ns} | {c.latency} | {code} "
+            wide = f"{rate(c.wide[0], c.wide[2])} / {rate(c.wide[1], c.wide[2])}" if c.wide else "not run"
+            line = (f"| {row.name} | {sr} | {tcr} | {psr} | {ptcr} | {wide} | {per} | {ns} | {c.latency} | {code} "
                     f"| {minutes(c.wall_s)} |")
         if paper:
             p = (row.paper or "- | -").split(" | ")

@@ -28,6 +28,8 @@ edit:
 eval:
   seeds: 50
   training_seeds: [0]
+  robustness:               # the same policies from wider starts (still inside the demonstrations' range)
+    split: eval_wide         # as many starts as eval.seeds, from reset seed 300000
 publish:
   name: "push_t/dp-{method}-rollouts-{target}"
 output_dir: runs/${name}

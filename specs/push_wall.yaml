@@ -24,6 +24,8 @@ edit:
   steps: 300
 eval:
   seeds: 50
+  robustness:               # the same policies from wider starts (still inside the demonstrations' range)
+    split: eval_wide         # as many starts as eval.seeds, from reset seed 300000
 publish:
   name: "push_wall/dp-{method}-{target}"
 output_dir: runs/${name}

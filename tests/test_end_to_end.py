@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -210,3 +211,41 @@ def test_compare_methods_end_to_end(workspace):
     assert "| dynaguide | steered |" in Path(rep["paths"]["markdown"]).read_text()
     # compare does not publish by default
     assert not list((ws / "zoo" / "push_t").glob("dp-more-left/v2"))
+
+
+def test_wider_starts_are_evaluated_for_base_and_edited_policy(workspace):
+    """eval.robustness: the base and each edited policy also run from the task's wider starts; the report pools
+    them per target over the training seeds, and the wider split's resets are other starts than the evaluation's."""
+    ws, _ = workspace
+    spec = load_spec(ROOT / "specs/push_t.yaml", [
+        f"zoo={ws / 'zoo'}", TINY_BASE, f"data.dataset={ws / 'demos'}", "data.per_mode={left: 5, right: 5}",
+        "targets=[[left]]", "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=2",
+        "edit.val_every=2", "eval.seeds=2", "eval.training_seeds=[0,1]", "eval.latency_repeats=1",
+        "eval.record_rerun=false", "eval.robustness={split: eval_wide, seeds: 3}", "publish.enabled=false",
+        "task.options.max_episode_steps=16", f"output_dir={ws / 'wide'}"])
+    res = run_spec(spec)
+    rep = json.loads(res.report_json.read_text())
+    t = rep["targets"][0]
+    assert t["base_robust"]["n"] == t["edited_robust"]["n"] == 6  # 3 starts x 2 training seeds
+    assert [s["robustness"]["n"] for s in t["edited"]["per_seed"]] == [3, 3]
+    assert t["edited_robust"]["completed"] == sum(s["robustness"]["completed"] for s in t["edited"]["per_seed"])
+    assert t["base"]["n"] == 4 and rep["eval"]["robustness"] == {"split": "eval_wide", "seeds": 3,
+                                                                 "seed_start": 300_000}
+    assert "## Wider starts (`eval_wide`)" in res.report_md.read_text()
+    env = PushTTask().make_env(split="eval_wide")
+    wide = env.reset(seed=300_000)[0]["state"]
+    env.close()
+    env = PushTTask().make_env(split="eval")
+    narrow = env.reset(seed=300_000)[0]["state"]
+    env.close()
+    assert not np.allclose(wide[2:], narrow[2:])  # the wider split also moves the T
+
+
+def test_a_reset_split_the_task_does_not_have_is_refused_naming_the_field():
+    from more_framework.resolve import resolve_spec
+    from more_framework.spec.loader import SpecError
+
+    spec = load_spec(ROOT / "specs/push_t.yaml", ["eval.robustness={split: eval_wider}"])
+    with pytest.raises(SpecError, match=r"eval.robustness.split: task 'push_t' has no reset split 'eval_wider'; "
+                                        r"its splits: eval, eval_wide, demo"):
+        resolve_spec(spec)

@@ -35,6 +35,9 @@ class Task(ABC):
     #: simulator is slow per environment sets more (an instance attribute is fine). ``MORE_EVAL_WORKERS``
     #: overrides it. See :mod:`more_framework.eval.env_workers`.
     eval_workers: int = 1
+    #: the reset splits ``make_env`` accepts (None: not declared, so a spec's splits are checked only when the
+    #: environment is made); a spec naming another split is refused when it is resolved
+    splits: tuple[str, ...] | None = None
 
     @abstractmethod
     def make_env(self, split: str = "eval", render: bool = False):

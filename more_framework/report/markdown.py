@@ -54,7 +54,9 @@ def header(r: RunReport) -> list[str]:
         f"- editing data: {d.get('source')}, episodes {d.get('episodes')} "
         f"(train {d.get('train_episodes')}, held-out {d.get('val_episodes')})",
         f"- method: `{r.method}` ({r.method_kind}); labeler: `{r.labeler}`; features: `{r.features}`",
-        f"- evaluation: {r.eval.seeds} held-out initial states per target, training seeds {r.eval.training_seeds}",
+        f"- evaluation: {r.eval.seeds} held-out initial states per target, training seeds {r.eval.training_seeds}"
+        + (f"; wider starts: {r.eval.robustness['seeds']} of split `{r.eval.robustness['split']}`"
+           if r.eval.robustness else ""),
         ""]
 
 
@@ -72,6 +74,24 @@ def targets_table(r: RunReport) -> list[str]:
         in_s = "?" if e.completed_in_target is None else e.completed_in_target
         L.append(f"| {t.label} | {_ci(b, 'sr')} | {_ci(b, 'tcr')} | {b.n} | {_ci(e, 'sr')} | {_ci(e, 'tcr')} | "
                  f"{e.n} ({done}, {in_s}) | {per} |")
+    return L
+
+
+def robustness_table(r: RunReport) -> list[str]:
+    """The same policies on the wider starts of ``eval.robustness`` (nothing when the run had none)."""
+    rows = [t for t in r.targets if t.base_robust is not None and t.edited_robust is not None]
+    if not rows:
+        return []
+    rb = r.eval.robustness or {}
+    L = ["", f"## Wider starts (`{rb.get('split', '?')}`)", "",
+         f"The same policies from {rb.get('seeds', '?')} other starts per training seed (reset seeds from "
+         f"{rb.get('seed_start', '?')}) of the task's wider split: competence beyond the evaluation's starts.", "",
+         "| target S | base SR | base TCR | edited SR | edited TCR | edited TCR - base TCR | rollouts |",
+         "|---|---|---|---|---|---|---|"]
+    for t in rows:
+        b, e = t.base_robust, t.edited_robust
+        L.append(f"| {t.label} | {_ci(b, 'sr')} | {_ci(b, 'tcr')} | {_ci(e, 'sr')} | {_ci(e, 'tcr')} | "
+                 f"{e.tcr - b.tcr:+.1f} | {b.n} / {e.n} |")
     return L
 
 
@@ -130,7 +150,7 @@ def artifacts_section(r: RunReport) -> list[str]:
 
 def render_markdown(report: RunReport | dict) -> str:
     r = report if isinstance(report, RunReport) else RunReport.model_validate(report)
-    L = (header(r) + targets_table(r) + summary_table(r) + latency_section(r) + method_part(r)
+    L = (header(r) + targets_table(r) + robustness_table(r) + summary_table(r) + latency_section(r) + method_part(r)
          + artifacts_section(r) + [f"Wall time: {r.timing['total_s']:.0f} s.", ""])
     return "\n".join(L)
 

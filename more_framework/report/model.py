@@ -82,6 +82,8 @@ class SeedResult(Rates):
 
     training_seed: int
     edit: dict[str, Any] = Field(default_factory=dict)
+    #: the same policy on the wider starts of ``eval.robustness`` (absent when that is off)
+    robustness: Rates | None = None
 
 
 class EditedRates(Rates):
@@ -100,6 +102,10 @@ class TargetRow(ReportModel):
     base: Rates
     edited: EditedRates
     zoo_entry: str | None = None
+    #: the base and the edited policy on the wider starts of ``eval.robustness`` (every training seed pooled;
+    #: absent when that is off)
+    base_robust: Rates | None = None
+    edited_robust: EditedRates | None = None
 
 
 class SummaryRow(ReportModel):
@@ -127,6 +133,8 @@ class EvalInfo(ReportModel):
     seed_start: int | None = None
     training_seeds: list[int]
     split: str | None = None
+    #: ``{"split", "seeds", "seed_start"}`` of the wider-start evaluation, when there is one
+    robustness: dict[str, Any] | None = None
 
 
 class Latency(ReportModel):

@@ -138,6 +138,17 @@ class RolloutData(_Strict):
     val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share of episodes (per mode)")
 
 
+class RobustnessEval(_Strict):
+    """A second evaluation of the base and every edited policy on a wider start distribution (the task's
+    ``split``; still inside the demonstrations' range): the robustness column of the results tables."""
+
+    split: str = Field(default="eval_wide", description="the task's reset split of the wider starts")
+    seeds: int | None = Field(default=None, ge=1, description="starts per target and training seed (none: as "
+                              "many as eval.seeds)")
+    seed_start: int = Field(default=300_000, ge=0, description="reset seeds, disjoint from the evaluation's and "
+                            "from the rollout editing data's")
+
+
 class EvalSection(_Strict):
     seeds: int = Field(default=50, ge=1, description="held-out initial states per target")
     seed_start: int = Field(default=100_000, ge=0)
@@ -145,6 +156,8 @@ class EvalSection(_Strict):
     training_seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
     latency_repeats: int = Field(default=30, ge=1)
     record_rerun: bool = True
+    robustness: RobustnessEval | None = Field(default=None, description="also evaluate on wider starts (none: "
+                                              "off)")
 
 
 #: the placeholders an edit spec's ``publish.name`` may use

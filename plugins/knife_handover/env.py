@@ -59,6 +59,8 @@ INSTRUCTION = "hand the knife to the person"
 KNIFE_YAW_CENTRE = np.pi / 2
 RESETS = {
     "eval": {"knife_x": (-0.10, 0.06), "knife_y": (-0.08, 0.08), "yaw_half": 0.45},
+    # wider starts for robustness checks: halfway from the evaluation's ranges to the demonstrations'
+    "eval_wide": {"knife_x": (-0.11, 0.07), "knife_y": (-0.09, 0.09), "yaw_half": 0.50},
     "demo": {"knife_x": (-0.12, 0.08), "knife_y": (-0.10, 0.10), "yaw_half": 0.55},
 }
 HAND_NOMINAL = np.array([0.52, 0.0, 0.20])

@@ -40,6 +40,7 @@ class KnifeHandoverTask(Task):
     name = "knife_handover"
     modes = G.MODES
     max_episode_steps = 100
+    splits = tuple(E.RESETS)
 
     def __init__(self, max_episode_steps: int = 100, image_size: int = 64, wrist_camera: bool = True,
                  observe_images: bool = True):

@@ -28,6 +28,7 @@ GOAL_RADIUS = 0.1
 #: half-widths of the uniform reset perturbations per split: cube x, cube y (m), cube yaw (rad)
 PERTURBATIONS = {
     "eval": (0.0, 0.01, 0.0),
+    "eval_wide": (0.0025, 0.01, 0.025),  # robustness checks: half the demonstrations' extra x and yaw range
     "demo": (0.005, 0.01, 0.05),
 }
 

@@ -57,6 +57,7 @@ FINISH_X = 0.06
 #: forward/back and in yaw.
 PERTURBATIONS = {
     "eval": (0.0, 0.01, 0.0),
+    "eval_wide": (0.0025, 0.01, 0.025),  # robustness checks: half the demonstrations' extra x and yaw range
     "demo": (0.005, 0.01, 0.05),
 }
 

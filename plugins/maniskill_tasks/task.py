@@ -21,6 +21,7 @@ class _ManiSkillPushTask(Task):
 
     geometry = G
     max_episode_steps = 150
+    splits = tuple(G.PERTURBATIONS)  # Push-Pillars uses the same split names (pillars_geometry.PERTURBATIONS)
 
     def __init__(self, max_episode_steps: int = 150, render_backend: str = "auto",
                  robot_init_qpos_noise: float = 0.02, expert_jitter: float = 0.01, eval_workers: int | None = None):

@@ -22,6 +22,7 @@ class PushTTask(Task):
     name = "push_t"
     modes = G.MODES
     max_episode_steps = 300
+    splits = ("eval", "eval_wide", "demo")
 
     def __init__(self, max_episode_steps: int = 300):
         self.max_episode_steps = int(max_episode_steps)
