@@ -100,14 +100,30 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
     return report
 
 
+def _robust(r: MethodRun, side: str) -> dict | None:
+    """Per target, the ``side`` policy's counts from the wider starts; None when the run had none."""
+    rows = {t.label: getattr(t, f"{side}_robust") for t in r.targets}
+    return {k: _counts(v) for k, v in rows.items()} if rows and all(v is not None for v in rows.values()) else None
+
+
 def _base_row(first: MethodRun) -> CompareRow:
     """The original policy's line: the base rates the first method's run measured."""
-    return CompareRow(method="original policy", kind="-", sr=first.summary.base.sr, tcr=first.summary.base.tcr,
-                      latency_ratio=1.0, edit_s_per_target=0.0,
-                      per_target={t.label: _counts(t.base) for t in first.targets})
+    row = CompareRow(method="original policy", kind="-", sr=first.summary.base.sr, tcr=first.summary.base.tcr,
+                     latency_ratio=1.0, edit_s_per_target=0.0,
+                     per_target={t.label: _counts(t.base) for t in first.targets})
+    if (wide := _robust(first, "base")) is not None:
+        row.per_target_robust = wide
+    return row
 
 
 def _method_row(r: MethodRun, method: EditMethod, options: dict, spec: EditSpec) -> CompareRow:
+    row = _method_row_core(r, method, options, spec)
+    if (wide := _robust(r, "edited")) is not None:
+        row.per_target_robust = wide
+    return row
+
+
+def _method_row_core(r: MethodRun, method: EditMethod, options: dict, spec: EditSpec) -> CompareRow:
     return CompareRow(method=r.name, kind=r.kind, sr=r.summary.edited.sr, tcr=r.summary.edited.tcr,
                       latency_ratio=r.latency["ratio"] if r.latency else None,
                       latency_ms=r.latency["edited_ms"] if r.latency else None,

@@ -198,7 +198,9 @@ def cells(row: Row) -> Cells | None:
         if x is None:
             return None
         lat = f"{x.latency_ratio:.2f}" if x.latency_ratio else ""
-        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s)
+        wide = x.per_target_robust
+        pooled_wide = tuple(sum(_counts(v)[i] for v in wide.values()) for i in range(3)) if wide else None
+        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s, pooled_wide)
     r = run_report(reps[0])
     kind = "base" if row.kind == "base" else "edited"
     per = {t.label: _counts(getattr(t, kind)) for t in r.targets}

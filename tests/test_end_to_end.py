@@ -203,6 +203,8 @@ def test_compare_methods_end_to_end(workspace):
     for name in ("more", "cpl", "dynaguide", "filtered_retrain"):
         assert rows[name]["per_target"]["left"]["n"] == 3
         assert 0 <= rows[name]["sr"]["avg"] <= rows[name]["tcr"]["avg"] <= 100
+    for name in rows:  # the spec's eval.robustness: every row also has the wider starts (as many as eval.seeds)
+        assert rows[name]["per_target_robust"]["left"]["n"] == 3
     # its latency was measured (how much more guided sampling computes is checked by counting denoiser calls in
     # tests/test_baselines.py: timings belong in benchmarks/, not in assertions on a shared machine)
     assert rows["dynaguide"]["latency_ratio"] > 0

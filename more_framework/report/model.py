@@ -242,6 +242,8 @@ class CompareRow(ReportModel):
     options: dict[str, Any] | None = None
     per_target: dict[str, Counts]
     per_seed: dict[str, list[SeedCounts]] | None = None
+    #: per target, the rollouts from the wider starts of ``eval.robustness`` (absent when that is off)
+    per_target_robust: dict[str, Counts] | None = None
     #: what the method ran with (``EditMethod.settings``)
     settings: dict[str, Any] | None = None
 
