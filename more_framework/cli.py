@@ -132,19 +132,11 @@ def compare(
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
 ):
     """Run several edit methods on the same data and seeds; one table (SR/TCR, latency, edit time) + plot."""
-    import yaml
-
-    from .compare import compare_methods
+    from .compare import compare_methods, parse_method_options
     from .spec.loader import load_spec
 
     try:
-        opts: dict[str, dict] = {}
-        for item in option or []:
-            key, eq, value = item.partition("=")
-            m, dot, k = key.partition(".")
-            if not (eq and dot and m and k):
-                raise ValueError(f"--option takes METHOD.KEY=VALUE, got {item!r}")
-            opts.setdefault(m, {})[k] = yaml.safe_load(value)
+        opts = parse_method_options(list(option or []))
         s = load_spec(Path(spec), list(overrides or []))
         _check_record(record, overwrite_record)
         rep = compare_methods(s, [m.strip() for m in methods.split(",") if m.strip()], source=spec,
@@ -202,6 +194,62 @@ def train(
         _write_record(rep, "train", record, overwrite_record)
     except _errors() as e:
         _fail(e)
+
+
+@app.command()
+def sweep(
+    file: Path = typer.Argument(..., help="sweep file (YAML): cells of apply / compare / train, docs/sweeps.md"),
+    address: str | None = typer.Option(None, "--address", help="an existing Ray cluster (ray://HOST:PORT or "
+                                       "HOST:PORT); default: a local Ray instance started for the sweep"),
+    workers: int | None = typer.Option(None, "--workers", min=1, help="CPUs of the local Ray instance (default: "
+                                       "all); cells run in parallel as CPUs allow"),
+    cpus_per_cell: int = typer.Option(1, "--cpus-per-cell", min=1, help="CPUs (and torch threads) of each cell"),
+    retries: int = typer.Option(1, "--retries", min=0, help="runs again a cell that fails (and a worker that dies) "
+                                "up to this many times"),
+    only: list[str] | None = typer.Option(None, "--only", help="run only this cell (record name), repeatable"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="run cells whose record exists and "
+                                          "replace it (without it they are skipped)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="as `more apply --overwrite` for every apply and "
+                                   "compare cell"),
+    records: str | None = typer.Option(None, "--records", help="the records folder (default results/records)"),
+    logs: str | None = typer.Option(None, "--logs", help="folder of the cells' logs (default runs/sweeps/FILE)"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="check the cells and print each one's serial command; "
+                                 "run nothing"),
+):
+    """Run a grid of `more apply` / `more compare` / `more train` cells as Ray tasks; each cell's record is written
+    as it finishes (results/records/NAME.json, as its serial command's --record), then the merged table."""
+    from .sweep.plan import check_cells, load_sweep, select
+
+    try:
+        cells = select(load_sweep(file), only)
+        problems = check_cells(cells, records, overwrite=overwrite_record, overwrite_outputs=overwrite)
+    except _errors() as e:
+        _fail(e)
+    if problems:
+        _fail(ValueError(f"{file}: {len(problems)} cell(s) cannot run; nothing was started:\n  - "
+                         + "\n  - ".join(problems)))
+    if dry_run:
+        for c in cells:
+            state = " (record exists: skipped)" if c.done else (" (re-run: overwrite=true)" if c.rerun else "")
+            print(f"{c.name}{state}: {c.command}")
+        return
+    from .sweep.ray_runner import run_sweep
+    from .sweep.table import failures, merged_table
+
+    try:
+        outcomes = run_sweep(cells, address=address, workers=workers, cpus_per_cell=cpus_per_cell, retries=retries,
+                             records=records, overwrite_record=overwrite_record,
+                             log_dir=logs or Path("runs") / "sweeps" / file.stem,
+                             say=lambda m: console.print(m, highlight=False, markup=False))
+    except RuntimeError as e:  # Ray not installed, or the cluster cannot be reached
+        _fail(e)
+    console.print(merged_table(outcomes, title=file.stem))
+    bad = failures(outcomes)
+    if bad:
+        console.print(f"[bold red]{len(bad)} of {len(outcomes)} cells did not finish[/bold red]:", highlight=False)
+        for line in bad:
+            console.print(f"  - {line}", highlight=False, markup=False)
+        raise typer.Exit(1)
 
 
 @app.command()

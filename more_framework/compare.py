@@ -53,6 +53,24 @@ def _fmt(d: AvgMax) -> str:
     return f"{d.avg:.1f} / {d.max:.1f}"
 
 
+#: the methods `more compare` runs without --methods (the default of its option in cli.py)
+DEFAULT_METHODS = "more,cpl,dynaguide"
+
+
+def parse_method_options(items: list[str]) -> dict[str, dict]:
+    """``-o METHOD.KEY=VALUE`` strings (YAML values) as ``{method: {key: value}}``; ValueError on a malformed one."""
+    import yaml
+
+    opts: dict[str, dict] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        m, dot, k = key.partition(".")
+        if not (eq and dot and m and k):
+            raise ValueError(f"--option takes METHOD.KEY=VALUE, got {item!r}")
+        opts.setdefault(m, {})[k] = yaml.safe_load(value)
+    return opts
+
+
 def create_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
                    method_options: dict[str, dict] | None = None) -> list[tuple[EditMethod, dict]]:
     """Every compared method with the options it is given (the spec's ``method.options`` for the spec's own

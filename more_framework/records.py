@@ -87,12 +87,14 @@ def modules_used() -> list[str]:
     return sorted(out)
 
 
-def make_record(report: dict, kind: str, name: str) -> dict:
+def make_record(report: dict, kind: str, name: str, command: str | None = None) -> dict:
+    """The record of ``report``; ``command`` is the command that made it (default: this process's own, as typed;
+    `more sweep` gives each cell's equivalent serial command)."""
     if kind not in KINDS:
         raise RecordError(f"unknown record kind {kind!r}; kinds: {', '.join(KINDS)}")
     rep = compact(report)
     rep.setdefault("modules_used", modules_used())
-    return {"format": FORMAT, "name": name, "kind": kind, "command": " ".join(_command()),
+    return {"format": FORMAT, "name": name, "kind": kind, "command": command or " ".join(_command()),
             "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "report": rep}
 
 
@@ -104,11 +106,11 @@ def _command() -> list[str]:
 
 
 def write_record(report: dict, kind: str, name: str, root: str | Path | None = None,
-                 overwrite: bool = False) -> Path:
+                 overwrite: bool = False, command: str | None = None) -> Path:
     """Write ``results/records/<name>.json`` atomically; never replaces a record unless ``overwrite``."""
     path = check_writable(name, root, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(make_record(report, kind, name), indent=1, default=float, sort_keys=False) + "\n"
+    text = json.dumps(make_record(report, kind, name, command), indent=1, default=float, sort_keys=False) + "\n"
     # linked into place unless overwrite: a record that appeared meanwhile is never replaced silently
     write_text_atomic(path, text, replace=overwrite)
     return path

@@ -1,19 +1,10 @@
 #!/usr/bin/env bash
 # Regenerate the knife-handover rows of docs/results.md (hours on 2 CPU cores), then rewrite the tables.
-# Each command is independent and writes its record (--record NAME) to results/records/, which the tables
-# read; rerun a single one (with --overwrite-record) to refresh one row. Filtered retrains keep the base recipe's
-# epochs: 12000 steps x 32 over 400 demonstrations is 6000 over one mode's 200.
+# The cells (their records, overrides and serial commands) are sweeps/knife.yaml: `more sweep` runs them as Ray
+# tasks, writes each record (results/records/NAME.json) as its cell finishes and skips a cell whose record is there;
+# extra arguments go to `more sweep` (e.g. --workers 2, --only knife_compare, --overwrite-record, --dry-run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-M=.venv/bin/more
-SEEDS="eval.training_seeds=[0,1,2]"
-P="publish.enabled=false"
-T="targets=[[handle_first],[blade_first]]"
-$M apply specs/knife_handover.yaml name=knife_3seeds $SEEDS "$T" $P --record knife_3seeds
-$M compare specs/knife_handover.yaml name=knife_compare --methods cpl --record knife_compare
-$M compare specs/knife_handover.yaml name=knife_compare_dg3 $SEEDS "$T" --methods dynaguide --record knife_compare_dg3
-for m in handle_first blade_first; do
-  $M train specs/train/knife_handover_pi05_base.yaml name=knife_handover_pi05_filtered_$m "keep_modes=[$m]" \
-     "targets=[[$m]]" training.steps=6000 $P --record knife_handover_pi05_filtered_$m
-done
+.venv/bin/more sweep sweeps/knife.yaml "$@"
+case " $* " in *" --dry-run "*) exit 0 ;; esac  # only the cells' commands
 .venv/bin/python scripts/results_table.py

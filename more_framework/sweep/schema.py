@@ -1,0 +1,86 @@
+"""The sweep file: a list of cells, each one serial command (``more apply``, ``more compare`` or ``more train``)
+with its overrides and record name, optionally expanded over a ``grid`` of spec fields."""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+#: a placeholder of a record name or an override: ``{edit.tau}`` (a grid axis)
+PLACEHOLDER = re.compile(r"\{([A-Za-z_][\w.]*)\}")
+_FIELD = re.compile(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*$")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SweepCell(_Strict):
+    """One serial command, or (with ``grid``) one per point of the grid."""
+
+    kind: Literal["apply", "compare", "train"] = Field(description="the `more` command this cell runs")
+    spec: str = Field(min_length=1, description="the edit spec (apply, compare) or training spec (train)")
+    record: str = Field(min_length=1, description="record name, results/records/NAME.json; may use {AXIS} of "
+                        "the grid, e.g. push_t_tau{edit.tau}")
+    overrides: list[str] = Field(default_factory=list, description="key.path=value overrides, as on the command "
+                                 "line; may use {AXIS}; name=RECORD is added unless one sets name")
+    grid: dict[str, list[Any]] = Field(default_factory=dict, description="spec field -> values; the cell runs "
+                                       "once per combination, with FIELD=VALUE added to its overrides")
+    methods: list[str] | None = Field(default=None, description="compare only: the methods (--methods)")
+    options: list[str] = Field(default_factory=list, description="compare only: METHOD.KEY=VALUE (-o)")
+    publish: bool = Field(default=False, description="compare only: --publish")
+
+    @field_validator("overrides")
+    @classmethod
+    def _overrides_are_assignments(cls, v):
+        bad = [o for o in v if "=" not in o or not o.partition("=")[0].strip()]
+        if bad:
+            raise ValueError(f"{bad[0]!r} is not of the form key.path=value")
+        return v
+
+    @field_validator("grid")
+    @classmethod
+    def _axes_are_fields(cls, v):
+        for axis, values in v.items():
+            if not _FIELD.match(axis):
+                raise ValueError(f"grid axis {axis!r} is not a spec field path (key.path)")
+            if not values:
+                raise ValueError(f"grid axis {axis!r} has no values")
+        return v
+
+    @field_validator("options")
+    @classmethod
+    def _options_are_method_keys(cls, v):
+        bad = [o for o in v if not re.match(r"^[^.=]+\.[^=]+=", o)]
+        if bad:
+            raise ValueError(f"{bad[0]!r} is not of the form METHOD.KEY=VALUE")
+        return v
+
+    @model_validator(mode="after")
+    def _compare_fields_only_for_compare(self):
+        if self.kind != "compare":
+            given = [k for k in ("methods", "options", "publish") if k in self.model_fields_set]
+            if given:
+                raise ValueError(f"{', '.join(given)}: only for kind compare (this cell is {self.kind})")
+        unknown = [p for p in PLACEHOLDER.findall(self.record) if p not in self.grid]
+        if unknown:
+            raise ValueError(f"record {self.record!r}: {{{unknown[0]}}} is not a grid axis (axes: "
+                             f"{', '.join(self.grid) or 'none'})")
+        if len(self.grid_points()) > 1 and not PLACEHOLDER.search(self.record):
+            raise ValueError(f"record {self.record!r}: a grid cell's record name needs a {{AXIS}} placeholder, "
+                             f"e.g. {self.record}_{{{next(iter(self.grid))}}}")
+        return self
+
+    def grid_points(self) -> list[dict[str, Any]]:
+        """Every combination of the grid's values, in the file's order (one empty point without a grid)."""
+        points: list[dict[str, Any]] = [{}]
+        for axis, values in self.grid.items():
+            points = [{**p, axis: v} for p in points for v in values]
+        return points
+
+
+class SweepFile(_Strict):
+    description: str = ""
+    cells: list[SweepCell] = Field(min_length=1)

@@ -1,0 +1,26 @@
+# The knife-handover rows of docs/results.md (hours on 2 CPU cores): `more sweep sweeps/knife.yaml`, then
+# `python scripts/results_table.py` (scripts/results_knife.sh runs both). Each cell writes its record to
+# results/records/NAME.json; `--dry-run` prints each cell's serial command. Filtered retrains keep the base
+# recipe's epochs: 12000 steps x 32 over 400 demonstrations is 6000 over one mode's 200. The cells that would
+# generate the missing editing demonstrations wait for the first one that does.
+description: knife-handover rows of docs/results.md
+cells:
+  - kind: apply
+    spec: specs/knife_handover.yaml
+    record: knife_3seeds
+    overrides: [&seeds "eval.training_seeds=[0,1,2]", &targets "targets=[[handle_first],[blade_first]]",
+                &nopub publish.enabled=false]
+  - kind: compare
+    spec: specs/knife_handover.yaml
+    record: knife_compare
+    methods: [cpl]
+  - kind: compare
+    spec: specs/knife_handover.yaml
+    record: knife_compare_dg3
+    overrides: [*seeds, *targets]
+    methods: [dynaguide]
+  - kind: train
+    spec: specs/train/knife_handover_pi05_base.yaml
+    record: knife_handover_pi05_filtered_{keep_modes}
+    grid: {keep_modes: [[handle_first], [blade_first]]}
+    overrides: ["targets=[[{keep_modes}]]", training.steps=6000, *nopub]

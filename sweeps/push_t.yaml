@@ -1,0 +1,50 @@
+# Every Push-T row of docs/results.md (hours on 2 CPU cores): `more sweep sweeps/push_t.yaml`, then
+# `python scripts/results_table.py` (scripts/results_push_t.sh runs both). Each cell writes its record to
+# results/records/NAME.json; `more sweep sweeps/push_t.yaml --dry-run` prints each cell's serial command.
+# The MoRE row of the comparison is the push_t_demos run (same seeds), so the compare cells run only baselines.
+# Filtered retrains use 12000 steps: the base recipe's 24000 steps x 128 over 300 demos is 12000 over 150.
+# edit.gamma=0.005 is the paper's setting (the spec's default is 0.02).
+description: Push-T rows of docs/results.md
+cells:
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_demos
+    overrides: [&g5 edit.gamma=0.005, &seeds "eval.training_seeds=[0,1,2]", &nopub publish.enabled=false]
+  - kind: apply
+    spec: specs/push_t_rollouts.yaml
+    record: push_t_rollouts3
+    overrides: [*seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_retain_only
+    overrides: [edit.redirect=false, *g5, *seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_redirect_only
+    overrides: [edit.retain=false, *g5, *seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_tau{edit.tau}
+    grid: {edit.tau: [0.2, 0.7, 1.0]}
+    overrides: [*g5, *seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_gamma0.02
+    overrides: [*seeds, *nopub]
+  - kind: compare
+    spec: specs/push_t.yaml
+    record: push_t_compare_cpl
+    overrides: [*seeds]
+    methods: [cpl]
+  - kind: compare
+    spec: specs/push_t.yaml
+    record: push_t_compare
+    overrides: [*seeds]
+    methods: [cpl, dynaguide]
+    options: [cpl.alpha=1, cpl.bc_coeff=0]
+  - kind: train
+    spec: specs/train/push_t_dp_base.yaml
+    record: push_t_dp_filtered_{keep_modes}
+    grid: {keep_modes: [[left], [right]]}
+    overrides: ["targets=[[{keep_modes}]]", training.steps=12000, "publish.name=push_t/dp-filtered-{keep_modes}",
+                *nopub]
