@@ -203,14 +203,17 @@ def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     """The pydantic model class that a location (minus its last part) points into, when there is one."""
     cur: Any = model
     for part in loc:
-        if isinstance(part, int) or not (isinstance(cur, type) and issubclass(cur, BaseModel)):
+        if isinstance(part, int):  # an item of a list of models: the same model
+            continue
+        if not (isinstance(cur, type) and issubclass(cur, BaseModel)):
             return None
         field = cur.model_fields.get(part)
         if field is None:
             return None
         ann = field.annotation
         candidates = [ann, *get_args(ann)] if get_origin(ann) is not None else [ann]
-        cur = next((c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel)), None)
+        cur = next((c for c in candidates if get_origin(c) is None and isinstance(c, type) and issubclass(c, BaseModel)),
+                   None)
         if cur is None:
             return None
     return cur if isinstance(cur, type) and issubclass(cur, BaseModel) else None
@@ -223,8 +226,8 @@ def _short(value: Any, limit: int = 60) -> str:
 
 def _format_error(err: dict, model: type[BaseModel]) -> str:
     # drop pydantic's union-branch tags (e.g. 'demos' for the discriminated data section)
-    loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p in {"demos", "rollouts", "TargetCombos"}
-                                              or p.startswith("list[")))
+    loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and (p in {"demos", "rollouts", "TargetCombos"}
+                                                                      or p.startswith("list["))))
     path = ".".join(str(p) for p in loc) or "(top level)"
     kind = err["type"]
     if kind == "extra_forbidden":

@@ -1,0 +1,239 @@
+"""`more sweep`: sweep files (cells, grids over spec fields, record-name templates) are validated and checked before
+any work; a tiny Push-T sweep on a local Ray cluster of 2 workers (loopback) writes each cell's record as its
+serial command would, with the same numbers; a failing cell is reported without losing the others; the sweeps of
+the results scripts expand to the records the results tables read, with the specs of the tables' commands."""
+
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from more_framework.records import write_record
+from more_framework.spec.loader import SpecError, load_yaml_model
+from more_framework.sweep.plan import check_cells, expand, format_value, load_cell_spec, load_sweep
+from more_framework.sweep.schema import SweepFile
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
+TINY_EDIT = ["policy.checkpoint=zoo:push_t/dp-base@1", "targets=[[left]]", "data.per_mode={left: 5, right: 5}",
+             "eval.seeds=2", "eval.latency_repeats=1", "eval.record_rerun=false", "task.options.max_episode_steps=16",
+             "publish.enabled=false", "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4",
+             "edit.val_every=2"]
+
+
+def _cli(*args):
+    from typer.testing import CliRunner
+
+    from more_framework.cli import app
+
+    r = CliRunner().invoke(app, [str(a) for a in args], env={"MORE_PROGRESS": "0", "COLUMNS": "250"})
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        raise r.exception
+    return r.exit_code, r.stdout + r.stderr
+
+
+def _sweep_file(path: Path, cells: list[dict]) -> Path:
+    path.write_text(yaml.safe_dump({"cells": cells}, sort_keys=False))
+    return path
+
+
+# ------------------------------------------------------------------------------------------- sweep files, no Ray
+def test_a_grid_expands_into_named_cells_with_their_serial_commands():
+    sweep = SweepFile.model_validate({"cells": [
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "pt_tau{edit.tau}_s{eval.training_seeds}",
+         "overrides": ["publish.enabled=false"], "grid": {"edit.tau": [0.2, 1.0], "eval.training_seeds": [[0], [1, 2]]}},
+        {"kind": "train", "spec": "specs/train/push_t_dp_base.yaml", "record": "f_{keep_modes}",
+         "grid": {"keep_modes": [["left"], ["right"]]}, "overrides": ["targets=[[{keep_modes}]]"]},
+        {"kind": "compare", "spec": "specs/push_t.yaml", "record": "c", "overrides": ["name=other"],
+         "methods": ["cpl", "dynaguide"], "options": ["cpl.alpha=1"]},
+    ]})
+    cells = expand(sweep)
+    assert [c.name for c in cells] == ["pt_tau0.2_s0", "pt_tau0.2_s1-2", "pt_tau1.0_s0", "pt_tau1.0_s1-2",
+                                       "f_left", "f_right", "c"]
+    assert cells[1].overrides == ["name=pt_tau0.2_s1-2", "publish.enabled=false", "edit.tau=0.2",
+                                  "eval.training_seeds=[1,2]"]
+    assert cells[5].command == ("more train specs/train/push_t_dp_base.yaml name=f_right 'targets=[[right]]' "
+                                "'keep_modes=[right]' --record f_right")
+    # a cell that names itself keeps its name; compare's methods and options are its serial command's
+    assert cells[6].command == ("more compare specs/push_t.yaml name=other --methods cpl,dynaguide -o cpl.alpha=1 "
+                                "--record c")
+    assert [format_value(v) for v in (True, None, [[0, 1]], {"size": 2}, 0.005)] == \
+        ["true", "null", "[[0,1]]", "{size: 2}", "0.005"]
+    # the grid's overrides reach the spec as the command line's would
+    assert load_cell_spec(cells[1]).eval.training_seeds == [1, 2] and load_cell_spec(cells[1]).edit.tau == 0.2
+
+
+@pytest.mark.parametrize("cell, expected", [
+    ({"kind": "aply"}, "cells.0.kind: Input should be 'apply', 'compare' or 'train' (got 'aply')"),
+    ({"recrd": "x"}, "cells.0.recrd: unknown key; allowed keys here: grid, kind, methods, options, overrides, publish, "
+                     "record, spec"),
+    ({"methods": ["cpl"]}, "methods: only for kind compare (this cell is apply)"),
+    ({"overrides": ["edit.gamma"]}, "cells.0.overrides: 'edit.gamma' is not of the form key.path=value"),
+    ({"grid": {"edit.tau": [0.2, 0.7]}}, "a grid cell's record name needs a {AXIS} placeholder"),
+    ({"record": "r_{edit.gamma}"}, "{edit.gamma} is not a grid axis (axes: none)"),
+    ({"grid": {"edit tau": [1]}}, "grid axis 'edit tau' is not a spec field path"),
+])
+def test_a_bad_sweep_file_names_the_field_the_value_and_what_is_allowed(tmp_path, cell, expected):
+    base = {"kind": "apply", "spec": "specs/push_t.yaml", "record": "r"}
+    with pytest.raises(SpecError) as e:
+        load_yaml_model(_sweep_file(tmp_path / "s.yaml", [{**base, **cell}]), SweepFile)
+    assert expected in str(e.value)
+
+
+def test_every_cell_is_checked_before_any_work(tmp_path, monkeypatch):
+    """Like the serial commands: a record of the name made by another command is refused, names are unique, no two
+    cells write one output directory, every spec loads with its overrides; nothing is started."""
+    monkeypatch.chdir(tmp_path)
+    rec = tmp_path / "rec"
+    write_record({"x": 1}, "apply", "taken", root=rec, command="more apply specs/push_t.yaml name=taken edit.tau=0.1")
+    f = _sweep_file(tmp_path / "s.yaml", [
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "taken"},
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "a", "overrides": ["name=same"]},
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "b", "overrides": ["name=same"]},
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "bad", "overrides": ["edit.gamma=-1"]},
+        {"kind": "apply", "spec": "specs/push_t.yaml", "record": "a"},
+    ])
+    code, out = _cli("sweep", f, "--records", rec)
+    assert code == 2 and "4 cell(s) cannot run; nothing was started" in out, out
+    assert "taken: record 'taken' exists" in out and "made by another command" in out
+    assert "b: writes " in out and "as cell a does" in out
+    assert "bad: invalid spec" in out and "edit.gamma" in out
+    assert "a: the record name is used by two cells" in out
+    assert not (tmp_path / "runs").exists() and sorted(p.name for p in rec.iterdir()) == ["taken.json"]
+    # the record the cell's own command made means the cell is done: skipped, nothing to run
+    (rec / "taken.json").unlink()
+    write_record({"x": 1}, "apply", "taken", root=rec, command="more apply specs/push_t.yaml name=taken --record taken")
+    code, out = _cli("sweep", f, "--records", rec, "--only", "taken", "--dry-run")
+    assert code == 0 and "taken (record exists: skipped): more apply specs/push_t.yaml name=taken --record taken" in out
+    assert _cli("sweep", f, "--only", "nope")[1].count("no such cell") == 1
+
+
+def _table_rows():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import results_table as rt
+
+    return [*rt.PUSH_T_ROWS, *rt.ABLATION_ROWS, *rt.TAU_ROWS, *rt.GAMMA_ROWS, *rt.WALL_ROWS, *rt.PILLARS_ROWS,
+            *rt.PILLARS_MULTI, *rt.KNIFE_ROWS]
+
+
+def _serial_args(cmd: str) -> tuple[str, str, list[str], list[str], list[str]]:
+    """kind, spec, overrides, methods, -o options of a `more apply|compare|train` command."""
+    words = shlex.split(cmd)
+    kind, spec, rest = words[1], words[2], words[3:]
+    overrides, methods, options = [], [], []
+    it = iter(rest)
+    for w in it:
+        if w == "--methods":
+            methods = next(it).split(",")
+        elif w in ("-o", "--option"):
+            options.append(next(it))
+        elif w == "--record":
+            next(it)
+        elif "=" in w:
+            overrides.append(w)
+    return kind, spec, overrides, methods, options
+
+
+def test_the_sweeps_of_the_results_scripts_run_the_commands_of_the_results_tables(tmp_path, monkeypatch):
+    """Every sweep file validates and passes the checks (from an empty folder: no records, no runs); together they
+    make every record the results tables of docs/results.md read, each with the spec, methods and options of the
+    command the table gives for it."""
+    monkeypatch.chdir(tmp_path)
+    files = sorted((ROOT / "sweeps").glob("*.yaml"))
+    cells = {}
+    for f in files:
+        expanded = load_sweep(f)
+        assert check_cells(expanded, records=tmp_path / "rec") == [], f
+        cells.update({c.name: c for c in expanded})
+        assert f"sweeps/{f.name}" in (ROOT / "scripts" / f"results_{f.stem}.sh").read_text()
+    rows = _table_rows()
+    wanted = {n for r in rows for n in ([r.src] if isinstance(r.src, str) else r.src)}
+    assert set(cells) == wanted
+    for r in rows:
+        if not isinstance(r.src, str):
+            continue
+        c = cells[r.src]
+        kind, spec, overrides, methods, options = _serial_args(r.cmd)
+        assert (c.kind, c.spec, c.methods or [], c.options) == (kind, spec, methods, options), r.src
+        assert load_cell_spec(c) == load_yaml_model(ROOT / spec, type(load_cell_spec(c)), overrides), r.src
+
+
+# --------------------------------------------------------------------------------------- a tiny sweep on Ray
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def tiny_ws(tmp_path_factory, train_tiny_base):
+    from more_framework.data.demos import generate_demos
+    from more_framework.data.episodes import save_episodes
+    from more_plugins.push_t.task import PushTTask
+
+    ws = tmp_path_factory.mktemp("sweep")
+    task = PushTTask()
+    eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
+    save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
+    train_tiny_base("push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
+                    "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2",
+                    "task.options.max_episode_steps=24")
+    return ws
+
+
+def _numbers(report: dict) -> list:
+    """What a run computed: per target the base and edited counts, per training seed the counts, the selected
+    edit step and the held-out losses (everything but times)."""
+    out = []
+    for t in report["targets"]:
+        seeds = [{k: s[k] for k in ("training_seed", "n", "completed", "completed_in_target", "modes")}
+                 | {k: s["edit"][k] for k in ("best_step", "best_val_loss", "steps_run")}
+                 | {"val_losses": [h["val_loss"] for h in s["edit"]["history"]]} for s in t["edited"]["per_seed"]]
+        out.append((t["label"], t["base"], {k: v for k, v in t["edited"].items() if k != "per_seed"}, seeds))
+    return out
+
+
+def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_failed_cell(ray_cluster, tiny_ws,
+                                                                                            tmp_path):
+    ws = tiny_ws
+    common = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, f"output_dir={tmp_path / 'runs'}/{{name}}"]
+    f = _sweep_file(tmp_path / "tiny.yaml", [
+        {"kind": "apply", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_g{edit.gamma}",
+         "grid": {"edit.gamma": [1.0, 0.5]}, "overrides": common},
+        # discovered only when the cell runs: the tiny zoo has no version 9
+        {"kind": "apply", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_missing",
+         "overrides": [*common, "policy.checkpoint=zoo:push_t/dp-base@9"]},
+    ])
+    rec, logs = tmp_path / "rec", tmp_path / "logs"
+    code, out = _cli("sweep", f, "--records", rec, "--logs", logs, "--retries", "1")
+    assert code == 1, out
+    assert "tiny_missing: failed after 1 attempt(s): SpecError" in out and "has no version 9" in out, out
+    assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json"]
+    assert "tiny_g1.0" in out and "ok" in out and (logs / "tiny_g1.0.log").read_text()
+
+    cell = next(c for c in load_sweep(f) if c.name == "tiny_g1.0")
+    recorded = json.loads((rec / "tiny_g1.0.json").read_text())
+    assert recorded["command"] == cell.command and recorded["kind"] == "apply"
+    assert "more_framework/engine.py" in recorded["report"]["modules_used"]
+    # the cell's serial command (one torch thread, as the cell had), into another output directory
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        words = shlex.split(cell.command)
+        code, out = _cli(*words[1:-2], f"output_dir={tmp_path / 'serial'}")
+    finally:
+        torch.set_num_threads(threads)
+    assert code == 0, out
+    serial = json.loads((tmp_path / "serial" / "report.json").read_text())
+    assert _numbers(serial) == _numbers(recorded["report"])
+    assert serial["summary"] == recorded["report"]["summary"]
+
+    # run again: the finished cells are skipped (their records are there), nothing else is started
+    code, out = _cli("sweep", f, "--records", rec, "--only", "tiny_g1.0", "--only", "tiny_g0.5")
+    assert code == 0 and out.count("skipped, its record exists") == 2, out
