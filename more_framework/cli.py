@@ -32,7 +32,9 @@ def _errors() -> tuple:
 
 
 def _fail(err: Exception) -> None:
-    console.print(f"[bold red]error:[/bold red] {err}", highlight=False)
+    from rich.markup import escape
+
+    console.print(f"[bold red]error:[/bold red] {escape(str(err))}", highlight=False)
     raise typer.Exit(2)
 
 
@@ -241,7 +243,7 @@ def sweep(
                              records=records, overwrite_record=overwrite_record,
                              log_dir=logs or Path("runs") / "sweeps" / file.stem,
                              say=lambda m: console.print(m, highlight=False, markup=False))
-    except RuntimeError as e:  # Ray not installed, or the cluster cannot be reached
+    except (RuntimeError, ConnectionError) as e:  # Ray not installed, or the cluster cannot be reached
         _fail(e)
     console.print(merged_table(outcomes, title=file.stem))
     bad = failures(outcomes)

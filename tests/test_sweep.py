@@ -181,9 +181,9 @@ def tiny_ws(tmp_path_factory, train_tiny_base):
     task = PushTTask()
     eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
     save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
-    train_tiny_base("push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=60",
-                    "training.warmup_steps=5", "training.checkpoint_every=30", "eval.seeds=2",
-                    "task.options.max_episode_steps=24")
+    train_tiny_base("push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=20",
+                    "training.warmup_steps=2", "training.checkpoint_every=10", "eval.seeds=1",
+                    "task.options.max_episode_steps=8")
     return ws
 
 
@@ -209,12 +209,17 @@ def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_fa
         # discovered only when the cell runs: the tiny zoo has no version 9
         {"kind": "apply", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_missing",
          "overrides": [*common, "policy.checkpoint=zoo:push_t/dp-base@9"]},
+        {"kind": "train", "spec": str(ROOT / "specs/train/push_t_dp_base.yaml"), "record": "tiny_train",
+         "overrides": [f"zoo={ws / 'zoo'}", f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}",
+                       "training.steps=10", "training.warmup_steps=2", "eval.seeds=1", "task.options.max_episode_steps=8",
+                       "publish.enabled=false", f"state_dir={tmp_path / 'train'}/state", f"output_dir={tmp_path / 'train'}"]},
     ])
     rec, logs = tmp_path / "rec", tmp_path / "logs"
     code, out = _cli("sweep", f, "--records", rec, "--logs", logs, "--retries", "1")
     assert code == 1, out
     assert "tiny_missing: failed after 1 attempt(s): SpecError" in out and "has no version 9" in out, out
-    assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json"]
+    assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json", "tiny_train.json"]
+    assert json.loads((rec / "tiny_train.json").read_text())["report"]["training"]["steps"] == 10
     assert "tiny_g1.0" in out and "ok" in out and (logs / "tiny_g1.0.log").read_text()
 
     cell = next(c for c in load_sweep(f) if c.name == "tiny_g1.0")
@@ -237,3 +242,84 @@ def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_fa
     # run again: the finished cells are skipped (their records are there), nothing else is started
     code, out = _cli("sweep", f, "--records", rec, "--only", "tiny_g1.0", "--only", "tiny_g0.5")
     assert code == 0 and out.count("skipped, its record exists") == 2, out
+
+
+def test_without_ray_a_sweep_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails
+    f = _sweep_file(tmp_path / "s.yaml", [{"kind": "apply", "spec": "specs/push_t.yaml", "record": "r"}])
+    code, out = _cli("sweep", f, "--records", tmp_path / "rec")
+    assert code == 2 and "pip install 'more-framework[ray]'" in out, out
+    assert _cli("sweep", f, "--records", tmp_path / "rec", "--dry-run")[0] == 0  # a dry run needs no Ray
+
+
+class _InlineRay:
+    """Just enough of Ray to run the driver's loop in this process: each task runs when it is submitted."""
+
+    def __init__(self):
+        self.submitted = []
+
+    def remote(self, **options):
+        ray = self
+
+        class Task:
+            def __init__(self, fn):
+                self.fn = fn
+
+            def remote(self, *args):
+                ref = object()
+                ray.submitted.append((args[0].name, args[1], args[0].rerun))
+                ray.results[ref] = self.fn(*args)
+                return ref
+
+        self.options, self.results = options, {}
+        return Task
+
+    def wait(self, refs, num_returns=1):
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        return self.results.pop(ref)
+
+
+def test_a_failing_cell_is_run_again_then_reported_and_the_others_keep_their_records(tmp_path, monkeypatch):
+    from more_framework.sweep import ray_runner
+    from more_framework.sweep.cell import CellResult
+    from more_framework.sweep.plan import Cell
+    from more_framework.sweep.table import failures, merged_table
+
+    def fake_run_cell(cell, attempt, cwd, threads, log):
+        if cell.name == "flaky" and attempt == 0 or cell.name == "broken":
+            return CellResult(cell.name, None, "RuntimeError: worker ran out of luck", 1.0, attempt, log)
+        if cell.name == "user_error":
+            return CellResult(cell.name, None, "SpecError: bad", 1.0, attempt, log, retryable=False)
+        return CellResult(cell.name, {"targets": []}, None, 1.0, attempt, log)
+
+    monkeypatch.setattr(ray_runner, "run_cell", fake_run_cell)
+    cells = [Cell(n, "apply", "specs/push_t.yaml", [f"name={n}"]) for n in ("flaky", "broken", "user_error", "fine")]
+    fake = _InlineRay()
+    out = ray_runner._run(fake, cells, 2, 1, tmp_path / "rec", False, None, lambda m: None)
+    assert fake.options == {"num_cpus": 2, "max_calls": 1, "max_retries": 1}
+    # one more attempt for a failure that may pass, with overwrite=true (its failed report moved aside); none for
+    # the error of a check, which would fail again
+    assert fake.submitted == [("flaky", 0, False), ("broken", 0, False), ("user_error", 0, False), ("fine", 0, False),
+                              ("flaky", 1, True), ("broken", 1, True)]
+    assert {n: o.status for n, o in out.items()} == {"flaky": "ok", "broken": "failed", "user_error": "failed",
+                                                     "fine": "ok"}
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["fine.json", "flaky.json"]
+    assert json.loads((tmp_path / "rec" / "flaky.json").read_text())["command"] == cells[0].command
+    outcomes = [out[c.name] for c in cells]
+    assert failures(outcomes) == ["broken: failed after 2 attempt(s): RuntimeError: worker ran out of luck",
+                                  "user_error: failed after 1 attempt(s): SpecError: bad"]
+    assert merged_table(outcomes).row_count == 4
+
+
+def test_cells_that_generate_the_same_missing_dataset_do_not_run_at_once(tmp_path):
+    from more_framework.sweep.plan import Cell
+    from more_framework.sweep.ray_runner import _waits
+
+    a, b, c = (Cell(n, "apply", "specs/knife_handover.yaml", []) for n in "abc")
+    a.generates = b.generates = tmp_path / "demos"
+    assert _waits(b, {object(): (a, 0)}) and not _waits(c, {object(): (a, 0)}) and not _waits(b, {})
+    (tmp_path / "demos").mkdir()
+    assert not _waits(b, {object(): (a, 0)})
