@@ -238,6 +238,10 @@ def sweep(
     from .sweep.ray_runner import run_sweep
     from .sweep.table import failures, merged_table
 
+    done = sum(c.done for c in cells)
+    console.print(f"{file}: {len(cells)} cells, {len(cells) - done} to run, {done} with their record already there",
+                  highlight=False, markup=False)
+
     try:
         outcomes = run_sweep(cells, address=address, workers=workers, cpus_per_cell=cpus_per_cell, retries=retries,
                              records=records, overwrite_record=overwrite_record,

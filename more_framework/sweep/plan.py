@@ -133,13 +133,13 @@ def check_cells(cells: list[Cell], records: str | Path | None = None, overwrite:
     (skipped unless ``overwrite``); a record of that name made by another command is refused.
     ``overwrite_outputs``: run every apply/compare cell with overwrite=true (`more apply --overwrite`)."""
     problems: list[str] = []
-    seen: dict[str, str] = {}
+    seen: set[str] = set()
     owners: dict[Path, str] = {}
     for c in cells:
         if c.name in seen:
             problems.append(f"{c.name}: the record name is used by two cells")
             continue
-        seen[c.name] = c.name
+        seen.add(c.name)
         try:
             _check_record(c, records, overwrite)
             c.rerun = c.rerun or (overwrite_outputs and c.kind != "train")
