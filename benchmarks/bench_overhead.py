@@ -231,6 +231,13 @@ def main(argv: list[str]) -> int:
     w = whole_edit(r, spec, base, data, target)
     clf = w.pop("classifier")
     st = step_alone(base, r.extractor, clf, data, target, s, repeats)
+    threads = torch.get_num_threads()
+    by_threads = {}
+    for n in sorted({1, threads}):  # the same step at one thread and at the default
+        torch.set_num_threads(n)
+        by_threads[str(n)] = step_alone(base, r.extractor, clf, data, target, s, repeats)["median_s"]
+    torch.set_num_threads(threads)
+    st["median_s_by_threads"] = by_threads
     edit = {**w, "steps": s.steps, "batch_size": s.batch_size, "val_every": s.val_every, "patience": s.patience,
             "step_alone": st, "overhead_ratio": w["edit_wall_s"] / ((w["steps_run"] or s.steps) * st["median_s"])}
 

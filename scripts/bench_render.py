@@ -99,6 +99,8 @@ def render_overhead(out: dict, name: str) -> str:
         "| quantity | value |", "|---|---|",
         f"| edit step alone (retain + redirect, batch {e['batch_size']} per term; median of {st['repeats']}) | "
         f"{1e3 * st['median_s']:.0f} ms |",
+        *([f"| edit step alone at {k} torch thread{'s' if k != '1' else ''} | {1e3 * v:.0f} ms |"
+           for k, v in st.get("median_s_by_threads", {}).items()]),
         f"| whole edit: {steps} of {e['steps']} steps, held-out check every {e['val_every']} | "
         f"{e['edit_wall_s']:.1f} s |",
         f"| engine overhead: whole edit / (steps x step alone) | {_goal(e['overhead_ratio'])} |",

@@ -75,8 +75,8 @@ class RuntimeSection(_Strict):
         "all, or groups the backbone names (pi05: vision, projector, llm, action_expert); a list is their union")
     lora: LoraSection | None = Field(default=None, description="train low-rank adapters instead of the weights")
     threads: int | None = Field(default=None, ge=1, description="torch's CPU threads for the run (none: torch's "
-                                "default, one per core unless OMP_NUM_THREADS says otherwise); give 1 where other "
-                                "jobs share the cores, as oversubscribed threads are much slower than one")
+                                "default, one per core unless OMP_NUM_THREADS says otherwise); where other jobs "
+                                "share the cores, give each run its share")
 
     @field_validator("device")
     @classmethod
