@@ -279,7 +279,10 @@ class _InlineRay:
         return refs[:num_returns], refs[num_returns:]
 
     def get(self, ref):
-        return self.results.pop(ref)
+        r = self.results.pop(ref)
+        if isinstance(r, BaseException):  # as ray.get raises when the worker died
+            raise r
+        return r
 
 
 def test_a_failing_cell_is_run_again_then_reported_and_the_others_keep_their_records(tmp_path, monkeypatch):
@@ -288,7 +291,12 @@ def test_a_failing_cell_is_run_again_then_reported_and_the_others_keep_their_rec
     from more_framework.sweep.plan import Cell
     from more_framework.sweep.table import failures, merged_table
 
+    class WorkerDied(Exception):
+        pass
+
     def fake_run_cell(cell, attempt, cwd, threads, log):
+        if cell.name == "killed" and attempt == 0:
+            return WorkerDied("the worker running it died (ping timeout)")
         if cell.name == "flaky" and attempt == 0 or cell.name == "broken":
             return CellResult(cell.name, None, "RuntimeError: worker ran out of luck", 1.0, attempt, log)
         if cell.name == "user_error":
@@ -296,22 +304,24 @@ def test_a_failing_cell_is_run_again_then_reported_and_the_others_keep_their_rec
         return CellResult(cell.name, {"targets": []}, None, 1.0, attempt, log)
 
     monkeypatch.setattr(ray_runner, "run_cell", fake_run_cell)
-    cells = [Cell(n, "apply", "specs/push_t.yaml", [f"name={n}"]) for n in ("flaky", "broken", "user_error", "fine")]
+    names = ("flaky", "broken", "user_error", "fine", "killed")
+    cells = [Cell(n, "apply", "specs/push_t.yaml", [f"name={n}"]) for n in names]
     fake = _InlineRay()
     out = ray_runner._run(fake, cells, 2, 1, tmp_path / "rec", False, None, lambda m: None)
-    assert fake.options == {"num_cpus": 2, "max_calls": 1, "max_retries": 1}
+    # Ray never re-executes a task with the attempt's arguments: a dead worker is retried here, as a re-run
+    assert fake.options == {"num_cpus": 2, "max_calls": 1, "max_retries": 0}
     # one more attempt for a failure that may pass, with overwrite=true (its failed report moved aside); none for
     # the error of a check, which would fail again
     assert fake.submitted == [("flaky", 0, False), ("broken", 0, False), ("user_error", 0, False), ("fine", 0, False),
-                              ("flaky", 1, True), ("broken", 1, True)]
+                              ("killed", 0, False), ("flaky", 1, True), ("broken", 1, True), ("killed", 1, True)]
     assert {n: o.status for n, o in out.items()} == {"flaky": "ok", "broken": "failed", "user_error": "failed",
-                                                     "fine": "ok"}
-    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["fine.json", "flaky.json"]
+                                                     "fine": "ok", "killed": "ok"}
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["fine.json", "flaky.json", "killed.json"]
     assert json.loads((tmp_path / "rec" / "flaky.json").read_text())["command"] == cells[0].command
     outcomes = [out[c.name] for c in cells]
     assert failures(outcomes) == ["broken: failed after 2 attempt(s): RuntimeError: worker ran out of luck",
                                   "user_error: failed after 1 attempt(s): SpecError: bad"]
-    assert merged_table(outcomes).row_count == 4
+    assert merged_table(outcomes).row_count == 5
 
 
 def test_cells_that_generate_the_same_missing_dataset_do_not_run_at_once(tmp_path):

@@ -83,7 +83,10 @@ def _recorded(c: Cell, records) -> dict | None:
 
 
 def _run(ray, todo: list[Cell], cpus: int, retries: int, records, overwrite_record: bool, log_dir, say) -> dict:
-    task = ray.remote(num_cpus=cpus, max_calls=1, max_retries=retries)(run_cell)
+    # Ray does not re-execute a task itself (max_retries=0): its retry would reuse the attempt's arguments and find
+    # the dead attempt's files in the output directory; a dead worker comes back here as a retryable failure and
+    # runs again as a re-run (overwrite=true: the attempt's files are moved to superseded/)
+    task = ray.remote(num_cpus=cpus, max_calls=1, max_retries=0)(run_cell)
     cwd = os.getcwd()
     logs = Path(log_dir).resolve() if log_dir else None
     pending, inflight, out, started = list(todo), {}, {}, {}
@@ -129,7 +132,7 @@ def _waits(c: Cell, inflight: dict) -> bool:
 def _result(ray, ref, c: Cell, attempt: int) -> CellResult:
     try:
         return ray.get(ref)
-    except Exception as e:  # the worker died (after Ray's retries), or the task could not run
+    except Exception as e:  # the worker died, or the task could not run: retried by the caller as a re-run
         return CellResult(c.name, None, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}", 0.0,
                           attempt)
 
