@@ -525,6 +525,57 @@ def fault_tables() -> str:
     return "\n".join(head + ["| test | faults |", "|---|---|"] + rows)
 
 
+#: the competence diagnostics of docs/method.md (sweeps/diagnostics/push_t_competence.yaml): (label, record)
+DIAGNOSTICS = [
+    ("full edit, the paper's editing set (40 + 56 demos)", "diag_push_t_full_40_56"),
+    ("retain term only, the paper's editing set", "diag_push_t_retain_only_40_56"),
+    ("full edit, every demonstration (150 + 150)", "diag_push_t_full_150_150"),
+    ("retain term only, every demonstration", "diag_push_t_retain_only_150_150"),
+]
+
+
+def _tcr_vs(e: tuple[int, int, int], b: tuple[int, int, int]) -> str:
+    """The edited TCR against the base TCR: the difference and whether their 95 % intervals are disjoint."""
+    lo, hi = wilson_interval(e[1], e[2])
+    blo, bhi = wilson_interval(b[1], b[2])
+    d = 100 * e[1] / e[2] - 100 * b[1] / b[2]
+    rel = "lower, intervals disjoint" if hi < blo else "higher, intervals disjoint" if lo > bhi else \
+        "intervals overlapping"
+    return f"{d:+.1f} ({rel})"
+
+
+def diagnostics_block() -> str:
+    """Where the Push-T edit's competence goes: each diagnostic run's base and edited policy on the evaluation's
+    starts and on the wider starts, from its record."""
+    lines = ["| setting | eval: SR / TCR, base -> edited | wider starts: SR / TCR, base -> edited (95 % CI) "
+             "| wider-start TCR, edited - base | edited rollouts completed per mode (wider) | best step | code |",
+             "|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for label, name in DIAGNOSTICS:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| {label} | not run | | | | | no record |")
+            continue
+        r = run_report(rep)
+        for t in r.targets:
+            if t.base_robust is None or t.edited_robust is None:
+                lines.append(f"| {label} | not run on wider starts | | | | | |")
+                continue
+            b, e, bw, ew = (_counts(x) for x in (t.base, t.edited, t.base_robust, t.edited_robust))
+            modes = "; ".join(", ".join(f"{m} {k}" for m, k in (s.robustness.modes_completed or {}).items())
+                              for s in t.edited.per_seed if s.robustness is not None)
+            best = ", ".join(str(s.edit.get("best_step")) for s in t.edited.per_seed)
+            lines.append(f"| {label} (target {t.label}, {len(t.edited.per_seed)} training seeds) | "
+                         f"{100 * b[0] / b[2]:.0f} / {100 * b[1] / b[2]:.0f} -> {100 * e[0] / e[2]:.0f} / "
+                         f"{100 * e[1] / e[2]:.0f} | {rate(bw[0], bw[2])} / {rate(bw[1], bw[2])} -> "
+                         f"{rate(ew[0], ew[2])} / {rate(ew[1], ew[2])} | {_tcr_vs(ew, bw)} | {modes} | {best} "
+                         f"| {code_cell(rep, notes, name)} |")
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []) + [
+        "", "Command: `more sweep sweeps/diagnostics/push_t_competence.yaml` (each cell's serial command is in its "
+        "record)."])
+
+
 def documents() -> dict[Path, list[tuple[str, str, str]]]:
     """Every generated block: document -> [(marker, heading written before a new block, content)]."""
     results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
@@ -535,6 +586,7 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
             ROOT / "docs" / "zoo.md": [("entries", "", entries_block()),
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
+            ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())]}
 
 
