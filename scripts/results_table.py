@@ -565,7 +565,7 @@ def diagnostics_block() -> str:
             modes = "; ".join(", ".join(f"{m} {k}" for m, k in (s.robustness.modes_completed or {}).items())
                               for s in t.edited.per_seed if s.robustness is not None)
             best = ", ".join(str(s.edit.get("best_step")) for s in t.edited.per_seed)
-            lines.append(f"| {label} (target {t.label}, {len(t.edited.per_seed)} training seeds) | "
+            lines.append(f"| {label} (target {t.label}, {len(t.edited.per_seed)} training seed{'s' if len(t.edited.per_seed) != 1 else ''}) | "
                          f"{100 * b[0] / b[2]:.0f} / {100 * b[1] / b[2]:.0f} -> {100 * e[0] / e[2]:.0f} / "
                          f"{100 * e[1] / e[2]:.0f} | {rate(bw[0], bw[2])} / {rate(bw[1], bw[2])} -> "
                          f"{rate(ew[0], ew[2])} / {rate(ew[1], ew[2])} | {_tcr_vs(ew, bw)} | {modes} | {best} "
