@@ -220,7 +220,7 @@ def evaluate_base(r: Resolved, spec: EditSpec, base, seeds: list[int]) -> tuple[
     all_eps, all_modes = [], []
     for ts in spec.eval.training_seeds:
         eps = rollout_policy(r.task, base, seeds, split=spec.eval.split, sample_seed=ts,
-                             description=f"eval: base policy (sampling seed {ts})")
+                             description=f"eval: base policy (sampling seed {ts})", cluster=spec.eval.ray)
         all_eps += eps
         all_modes += [r.task.geometry_mode(e) for e in eps]
     rows = {t_: Rates(**rollout_summary([e.success for e in all_eps], all_modes, t_)) for t_ in spec.target_sets()}
@@ -444,7 +444,8 @@ def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, targ
         out.policy = finalize_policy(out.policy, p.base, p.file_dtypes)
     t = time.time()
     eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=seed,
-                         description=f"eval: {method.name} -> {target_label(target)} (seed {seed})")
+                         description=f"eval: {method.name} -> {target_label(target)} (seed {seed})",
+                         cluster=spec.eval.ray)
     eval_s = time.time() - t
     modes = [r.task.geometry_mode(e) for e in eps]
     summ = SeedResult(**rollout_summary([e.success for e in eps], modes, target), training_seed=seed,

@@ -16,6 +16,7 @@ run); the engine calls it when it claims the directory, ``more spec validate`` c
 from __future__ import annotations
 
 import fcntl
+import importlib.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -292,6 +293,9 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
     problems = runtime_problems(spec.runtime, backbone)
+    if spec.eval.ray is not None and importlib.util.find_spec("ray") is None:
+        problems.append("eval.ray: distributed evaluation needs Ray, which is not installed (pip install -e "
+                        "'.[ray]'); remove eval.ray for the local evaluation")
     if problems:
         raise SpecError(source, problems)
     zoo = ZooStore(find_path(spec.zoo))

@@ -35,14 +35,32 @@ def run_expert(task: Task, mode: str, seed: int, split: str = "demo") -> Episode
         env.close()
 
 
+def obs_batch(hist: Sequence[deque], active: Sequence[int], device) -> dict[str, torch.Tensor]:
+    """The policy's input for the environments ``active``: their observation histories stacked, ``(B, n_obs, ...)``."""
+    keys = hist[active[0]][0].keys()
+    return {k: torch.as_tensor(np.stack([np.stack([o[k] for o in hist[i]]) for i in active]), device=device)
+            for k in keys}
+
+
 @torch.no_grad()
 def rollout_policy(task: Task, policy: Policy, seeds: Sequence[int], split: str = "eval",
                    sample_seed: int = 0, description: str | None = None,
-                   on_step: Callable[[int], None] | None = None, workers: int | None = None) -> list[Episode]:
+                   on_step: Callable[[int], None] | None = None, workers: int | None = None,
+                   cluster=None) -> list[Episode]:
     """Roll out ``policy`` from the resets of ``seeds``, all environments in lock-step so that every policy call
     is one batch. The policy's sampling noise comes from a generator seeded with ``sample_seed``. The
     environments step in ``workers`` worker processes (default: the task's ``eval_workers``, or
-    ``MORE_EVAL_WORKERS``; :mod:`.env_workers`); the episodes do not depend on it."""
+    ``MORE_EVAL_WORKERS``; :mod:`.env_workers`); the episodes do not depend on it.
+
+    With a ``cluster`` (a :class:`~.distributed.Cluster`, a spec's ``eval.ray`` section, or else from
+    ``MORE_EVAL_ACTORS`` / ``MORE_RAY_ADDRESS``) the rollouts run on Ray actors instead, with the same resets and
+    sampling noise (:mod:`.distributed`)."""
+    from .distributed import as_cluster, rollout_distributed
+
+    cluster = as_cluster(cluster)
+    if cluster is not None:
+        return rollout_distributed(task, policy, seeds, cluster, split=split, sample_seed=sample_seed,
+                                   description=description, on_step=on_step)
     policy.eval()
     device = next(policy.parameters()).device
     gen = torch.Generator(device=device).manual_seed(int(sample_seed))
@@ -55,9 +73,7 @@ def rollout_policy(task: Task, policy: Policy, seeds: Sequence[int], split: str 
         with progress_bar(total=n, description=description or f"rollouts ({split})") as bar:
             while not all(done) and steps < task.max_episode_steps:
                 active = [i for i in range(n) if not done[i]]
-                keys = hist[active[0]][0].keys()
-                batch = {k: torch.as_tensor(np.stack([np.stack([o[k] for o in hist[i]]) for i in active]),
-                                            device=device) for k in keys}
+                batch = obs_batch(hist, active, device)
                 chunk = policy.predict_action_chunk(batch, generator=gen).cpu().numpy()
                 results = group.step_chunks({i: chunk[j] for j, i in enumerate(active)})
                 for i, (new_obs, finished) in results.items():

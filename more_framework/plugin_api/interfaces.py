@@ -9,10 +9,12 @@ arguments and are validated by it. An edit method may also declare a pydantic mo
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -83,6 +85,29 @@ def _window_length(name: str) -> property:
     return property(get, set, doc=f"The policy's ``{name}`` (from its config unless set on the policy).")
 
 
+@dataclasses.dataclass
+class NoiseRows:
+    """The rows of a policy call's batch that this process computes, as rows ``start .. start + b`` of a batch of
+    ``total`` (:meth:`Policy.noise_rows`). ``foreign`` is set when the call drew from ``generator`` other than
+    through :meth:`Policy.draw_noise`; ``drawn`` holds this process's rows of every draw when ``record`` is set."""
+
+    total: int
+    start: int
+    generator: torch.Generator | None
+    record: bool = False
+    drawn: list[torch.Tensor] = dataclasses.field(default_factory=list)
+    foreign: bool = False
+    state: torch.Tensor | None = None
+
+
+#: the rows in effect (:meth:`Policy.noise_rows`); ``None``: the call computes the whole batch
+_NOISE_ROWS: ContextVar[NoiseRows | None] = ContextVar("more_noise_rows", default=None)
+
+
+def _generator_state(generator: torch.Generator | None) -> torch.Tensor | None:
+    return None if generator is None else generator.get_state()
+
+
 class Policy(nn.Module):
     """What a backbone's policy object offers the engine (a ``torch.nn.Module``); docs/plugins.md is the contract.
 
@@ -95,6 +120,65 @@ class Policy(nn.Module):
     n_obs_steps = _window_length("n_obs_steps")
     horizon = _window_length("horizon")
     n_action_steps = _window_length("n_action_steps")
+
+    @property
+    def device(self) -> torch.device:
+        """Where the policy computes: the device of its first parameter (or buffer; the CPU if it has none)."""
+        dev = self.__dict__.get("_device")
+        if dev is not None:
+            return dev
+        for t in self.parameters():
+            return t.device
+        for t in self.buffers():
+            return t.device
+        return torch.device("cpu")
+
+    @device.setter
+    def device(self, value) -> None:
+        self.__dict__["_device"] = torch.device(value)
+
+    def draw_noise(self, shape: Sequence[int], generator: torch.Generator | None = None,
+                   device: torch.device | None = None) -> torch.Tensor:
+        """Standard normal sampling noise of ``shape`` (batch first), drawn from ``generator`` on the generator's
+        own device and moved to ``device`` (default: the policy's), so that a CPU generator may drive a policy on a
+        GPU. Policies draw their sampling noise through this: under :meth:`noise_rows` the draw is made for the
+        whole batch and this process's rows are returned, which keeps a distributed evaluation's noise equal to
+        the local batched evaluation's (:mod:`more_framework.eval.distributed`)."""
+        shape = tuple(int(x) for x in shape)
+        device = self.device if device is None else device
+        gdev = generator.device if generator is not None else device
+        rows = _NOISE_ROWS.get()
+        if rows is None or generator is None or generator is not rows.generator:
+            if rows is not None:  # a draw the rows do not cover: this process's stream is its own
+                rows.foreign = True
+            return torch.randn(shape, generator=generator, device=gdev).to(device)
+        if not shape or rows.start + shape[0] > rows.total:
+            raise ValueError(f"draw_noise: a batch of {shape[0] if shape else 0} at row {rows.start} does not fit "
+                             f"the {rows.total} rows of noise_rows")
+        if not torch.equal(generator.get_state(), rows.state):
+            rows.foreign = True  # the call drew from the generator other than through draw_noise
+        full = torch.randn((rows.total, *shape[1:]), generator=generator, device=gdev)
+        rows.state = generator.get_state()
+        out = full[rows.start: rows.start + shape[0]]
+        if rows.record:
+            rows.drawn.append(out.cpu().clone())
+        return out.to(device)
+
+    @contextlib.contextmanager
+    def noise_rows(self, total: int, start: int, generator: torch.Generator | None,
+                   record: bool = False) -> Iterator[NoiseRows]:
+        """Within it, every :meth:`draw_noise` from ``generator`` (by this policy or any other, e.g. a wrapped base
+        policy) draws the noise of a batch of ``total`` and returns rows ``start`` on: this process computes a
+        contiguous share of a batch whose other rows other processes compute. Yields the :class:`NoiseRows`, whose
+        ``foreign`` flag (set on exit too) says that the generator was also used directly."""
+        rows = NoiseRows(int(total), int(start), generator, record, state=_generator_state(generator))
+        token = _NOISE_ROWS.set(rows)
+        try:
+            yield rows
+        finally:
+            _NOISE_ROWS.reset(token)
+            if generator is not None and not torch.equal(generator.get_state(), rows.state):
+                rows.foreign = True
 
     def bc_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """The backbone's own imitation loss per sample, shape ``(B,)`` (MoRE's retain loss)."""

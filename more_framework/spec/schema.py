@@ -135,6 +135,17 @@ class RolloutData(_Strict):
     val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share of episodes (per mode)")
 
 
+class RaySection(_Strict):
+    """Distributed evaluation on Ray actors (:mod:`more_framework.eval.distributed`; needs the ``ray`` extra)."""
+
+    address: str | None = Field(default=None, description="Ray cluster address ('auto': a running cluster); null: "
+                                "the cluster this process has joined, else a new local one")
+    actors: int | None = Field(default=None, ge=1, description="actors, each with a share of the environments and a "
+                               "policy copy; null: as many as the cluster's CPUs allow")
+    cpus_per_actor: float = Field(default=1.0, gt=0, description="CPUs each actor reserves (its torch threads)")
+    gpus_per_actor: float = Field(default=0.0, ge=0, description="GPUs each actor reserves (a policy on a GPU)")
+
+
 class EvalSection(_Strict):
     seeds: int = Field(default=50, ge=1, description="held-out initial states per target")
     seed_start: int = Field(default=100_000, ge=0)
@@ -142,6 +153,9 @@ class EvalSection(_Strict):
     training_seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
     latency_repeats: int = Field(default=30, ge=1)
     record_rerun: bool = True
+    ray: RaySection | None = Field(default=None, description="closed-loop rollouts spread over Ray actors, with the "
+                                   "local evaluation's resets and sampling noise; null: the local evaluation (unless "
+                                   "MORE_EVAL_ACTORS / MORE_RAY_ADDRESS are set)")
 
 
 #: the placeholders an edit spec's ``publish.name`` may use

@@ -19,7 +19,8 @@ from .unet import ConditionalUnet1D
 
 def _draw(fn, shape_args: tuple, generator: torch.Generator | None, device: torch.device, **kw) -> torch.Tensor:
     """A random draw from ``generator`` on its own device, then moved to ``device`` (a CPU generator may drive a
-    policy on a GPU: the contract check and the edit pass CPU generators)."""
+    policy on a GPU: the contract check and the edit pass CPU generators). Gaussian noise is drawn with
+    :meth:`Policy.draw_noise` (the same stream), this for the other draws (diffusion steps)."""
     gdev = generator.device if generator is not None else device
     return fn(*shape_args, generator=generator, device=gdev, **kw).to(device)
 
@@ -79,7 +80,7 @@ class DiffusionPolicy(Policy):
         x0 = self.action_normalizer.normalize(batch["action"].float().to(self.device))
         b = x0.shape[0]
         if noise is None:
-            noise = _draw(torch.randn, (x0.shape,), generator, x0.device)
+            noise = self.draw_noise(x0.shape, generator, x0.device)
         if timesteps is None:
             timesteps = _draw(torch.randint, (0, self.config.num_train_timesteps, (b,)), generator, x0.device)
         x_t = self.noise_scheduler.add_noise(x0, noise, timesteps)
@@ -107,7 +108,7 @@ class DiffusionPolicy(Policy):
         """DDIM sampling of a full normalised-then-unnormalised action sequence ``(B, horizon, A)``."""
         cond = self.condition(obs)
         b = cond.shape[0]
-        x = _draw(torch.randn, ((b, self.horizon, self.config.action_dim),), generator, cond.device)
+        x = self.draw_noise((b, self.horizon, self.config.action_dim), generator, cond.device)
         sched = self.inference_scheduler
         sched.set_timesteps(self.config.num_inference_steps)
         for t in sched.timesteps:

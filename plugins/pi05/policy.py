@@ -21,12 +21,6 @@ from .normalizer import AffineNormalizer
 from .preprocess import preprocess_images
 from .tokenizer import clean_instruction, discretize_state, make_tokenizer, pad_token_ids, pi05_prompt, prompt_token_ids
 
-
-def _randn(shape, generator: torch.Generator | None, device) -> torch.Tensor:
-    gdev = generator.device if generator is not None else device
-    return torch.randn(shape, generator=generator, device=gdev).to(device)
-
-
 #: the parameter groups of :meth:`Pi05Policy.trainable_group`
 TRAINABLE_GROUPS = ("vision", "projector", "llm", "action_expert")
 
@@ -143,7 +137,7 @@ class Pi05Policy(Policy):
     def draw_noise_and_time(self, b: int, generator: torch.Generator | None = None):
         """Flow noise ``(B, chunk, max_action_dim)`` then times ``(B,)``, both from ``generator``."""
         c = self.config
-        noise = _randn((b, c.chunk_size, c.max_action_dim), generator, self.device)
+        noise = self.draw_noise((b, c.chunk_size, c.max_action_dim), generator)
         gdev = generator.device if generator is not None else self.device
         t = sample_time(b, c.time_beta_alpha, c.time_beta_beta, c.time_scale, c.time_offset, generator, gdev)
         return noise, t.to(self.device)
@@ -199,7 +193,7 @@ class Pi05Policy(Policy):
         prefix_embs, prefix_pad = self.encode_observation(obs)
         b = prefix_embs.shape[0]
         if noise is None:
-            noise = _randn((b, self.config.chunk_size, self.config.max_action_dim), generator, self.device)
+            noise = self.draw_noise((b, self.config.chunk_size, self.config.max_action_dim), generator)
         x0 = self.model.sample(prefix_embs, prefix_pad, noise.to(self.device).float(),
                                self.config.num_inference_steps, use_cache=use_cache)
         return self.task_actions(x0, obs)

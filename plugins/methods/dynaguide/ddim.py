@@ -22,7 +22,7 @@ class DynaGuidePolicy(GuidedPolicy):
     def sample_actions(self, obs, generator=None):
         b = self.base
         cond = b.condition(obs)
-        x = torch.randn((cond.shape[0], b.horizon, b.config.action_dim), generator=generator, device=cond.device)
+        x = self.draw_noise((cond.shape[0], b.horizon, b.config.action_dim), generator, cond.device)
         sched = copy.copy(b.inference_scheduler)
         sched.set_timesteps(b.config.num_inference_steps)
         abar = b.alphas_cumprod
@@ -37,7 +37,7 @@ class DynaGuidePolicy(GuidedPolicy):
                     # re-noise from the previous level back to t (self-recurrence), then guide again
                     a_prev = abar[t_prev] if t_prev is not None else torch.tensor(1.0)
                     ratio = abar[t] / a_prev
-                    x = ratio.sqrt() * x_prev + (1 - ratio).sqrt() * torch.randn(x.shape, generator=generator)
+                    x = ratio.sqrt() * x_prev + (1 - ratio).sqrt() * self.draw_noise(x.shape, generator, x.device)
                 else:
                     x = x_prev
         return b.action_normalizer.unnormalize(x)

@@ -30,7 +30,7 @@ class FlowDynaGuidePolicy(GuidedPolicy):
         hidden, kv = b.model.prefix_forward(embs, pad, return_kv=True)
         cond = _mean_feature(hidden, pad)
         if noise is None:
-            noise = torch.randn((embs.shape[0], c.chunk_size, c.max_action_dim), generator=generator)
+            noise = self.draw_noise((embs.shape[0], c.chunk_size, c.max_action_dim), generator, embs.device)
         x = noise.to(embs.device).float()
         a, n = c.action_dim, c.num_inference_steps
         dt = 1.0 / n
@@ -44,7 +44,7 @@ class FlowDynaGuidePolicy(GuidedPolicy):
                 x_s = x - dt * v
                 if k + 1 < self.iterations:
                     r = (1.0 - t) / (1.0 - s)
-                    z = torch.randn(x.shape, generator=generator).to(x.device)
+                    z = self.draw_noise(x.shape, generator, x.device)
                     x = r * x_s + (t * t - r * r * s * s) ** 0.5 * z
                 else:
                     x = x_s
