@@ -76,9 +76,102 @@ def render_pi05_gpu(out: dict, name: str) -> str:
     return "\n".join(md)
 
 
+def render_distributed_eval(out: dict, name: str) -> str:
+    """The page of a `benchmarks/bench_distributed_eval.py` record: evaluation wall time against Ray actors beside
+    the local batched evaluation, the protocol's cost per step, the agreement of the episodes, and the projection
+    to more single-core actors. Every sentence is computed from the record's numbers."""
+    m, code, loc, runs = out["machine"], out.get("code") or {}, out["local"], out["distributed"]
+    notes: list[str] = []
+    commit = code_cell(out, notes, name) if code else "not recorded"
+    n = out["rollouts"]
+    md = [
+        f"# Benchmark `{name}`: distributed evaluation of `{out['base']}` on Ray actors", "",
+        f"Machine: {m['cpu']}, {m['cpus']} CPUs, torch {m['torch']}, Ray {m['ray']} (1-minute load average "
+        f"{m['load_average_1min_at_end']:.1f} at the end: wall times include any concurrent work). A local Ray "
+        f"cluster of {out['ray_cluster_cpus']} CPUs on loopback (started in {out['ray_init_s']:.1f} s). {n} Push-T "
+        f"rollouts ({out['env_steps']} env steps, {loc['policy_steps']} lock-step policy calls, "
+        f"{out['n_action_steps']} actions each). Command: `{out['command']}` ({out['date']}; code {commit}).", "",
+        f"| evaluation | wall time (warm) | speed-up vs local ({m['torch_threads_local']} threads / 1 thread) | first "
+        "run (actors started) | slowest actor's compute per step | protocol cost per step | same outcome / mode / "
+        "length | max abs action difference |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| local, batched, {m['torch_threads_local']} torch threads | {loc['wall_s']:.2f} s | 1.00 / "
+        f"{loc['wall_s_1_thread'] / loc['wall_s']:.2f} | - | - | - | - | - |",
+        f"| local, batched, 1 torch thread | {loc['wall_s_1_thread']:.2f} s | {loc['wall_s'] / loc['wall_s_1_thread']:.2f} "
+        "/ 1.00 | - | - | - | - | - |",
+    ]
+    for r in runs:
+        ag = r["agreement"]
+        md.append(f"| {r['actors']} actor{'s' if r['actors'] > 1 else ''} ({r['cpus_per_actor']:g} CPU each) | "
+                  f"{r['wall_s']:.2f} s | {r['speedup_vs_local']:.2f} / {loc['wall_s_1_thread'] / r['wall_s']:.2f} | "
+                  f"{r['cold_wall_s']:.1f} s | "
+                  f"{1e3 * r['critical_s_per_step']:.0f} ms | {1e3 * r['protocol_s_per_step']:.1f} ms | "
+                  f"{ag['same_success']} / {ag['same_mode']} / {ag['same_length']} of {ag['n']} | "
+                  f"{ag['max_abs_action_diff']:.1e} |")
+    best = max(runs, key=lambda r: r["speedup_vs_local"])
+    one = next((r for r in runs if r["actors"] == 1), runs[0])
+    t_pol = {int(k): v for k, v in out["policy_s_by_batch_1_thread"].items()}
+    big, small = max(t_pol), min(t_pol)
+    proj = {int(k): v for k, v in out["projection"]["wall_s_by_actors"].items()}
+    p1 = proj[min(proj)]
+    best_proj = min(proj, key=proj.get)
+    same_all = all(r["agreement"]["same_reset"] == n and r["agreement"]["same_success"] == n
+                   and r["agreement"]["same_mode"] == n for r in runs)
+    worst = max(r["agreement"]["max_abs_action_diff"] for r in runs)
+    overhead = out["projection"]["protocol_s_per_step"]
+    md += [
+        "",
+        f"Wall times are the median of {len(loc['wall_s_runs'])} warm runs. On these {m['cpus']} CPUs the fastest "
+        f"distributed configuration, {best['actors']} actor{'s' if best['actors'] > 1 else ''}, ran "
+        f"{best['speedup_vs_local']:.2f} times as fast as the local evaluation"
+        + f" with {m['torch_threads_local']} torch threads and {loc['wall_s_1_thread'] / best['wall_s']:.2f} times as "
+        f"fast as the local evaluation with one. "
+        + (f"More actors were slower than one: the slowest actor's compute per step rose from "
+           f"{1e3 * one['critical_s_per_step']:.0f} ms (one actor, the whole batch) to "
+           + ", ".join(f"{1e3 * r['critical_s_per_step']:.0f} ms ({r['actors']} actors)" for r in runs if r is not one)
+           + f", although each share is smaller: the actors share these {m['cpus']} CPUs with the driver and any "
+           "other work." if best is one and len(runs) > 1 else "")
+        + f" With one actor the slowest actor's compute is {1e3 * one['critical_s_per_step']:.0f} ms per policy "
+        f"step and the lock-step protocol (Ray calls, gathering the results) adds "
+        f"{1e3 * one['protocol_s_per_step']:.1f} ms, {100 * one['protocol_s_per_step'] / one['critical_s_per_step']:.0f}"
+        " % of it.",
+        "",
+        (f"Episodes: in every configuration all {n} resets, outcomes and modes were the local evaluation's"
+         if same_all else "Episodes: **not** every reset, outcome or mode was the local evaluation's (see the table)")
+        + f"; actions differed by at most {worst:.1e} (float effects of computing the batch in parts; the sampling "
+        "noise is the local evaluation's).",
+        "",
+        "| batch size | policy call, one thread |", "|---|---|",
+        *(f"| {b} | {1e3 * t:.0f} ms |" for b, t in sorted(t_pol.items())),
+        "",
+        f"A policy call on one thread takes {1e3 * t_pol[big]:.0f} ms for a batch of {big} and {1e3 * t_pol[small]:.0f}"
+        f" ms for {small}: splitting the batch over N actors cuts each actor's call by at most "
+        f"{t_pol[big] / t_pol[small]:.1f} times. Projected from these measurements (per step the slowest share's "
+        f"policy call and simulator steps at {1e6 * out['projection']['env_s_per_env_step']:.0f} µs per env step, "
+        f"plus the median protocol cost of {1e3 * overhead:.1f} ms; the active counts of the local run), N "
+        "single-core actors with a core each would take:",
+        "",
+        "| actors | projected time of the policy steps | vs 1 actor |", "|---|---|---|",
+        *(f"| {k} | {v:.2f} s | {p1 / v:.2f} |" for k, v in sorted(proj.items())),
+        "",
+        (f"The projection is fastest at {best_proj} actors ({p1 / proj[best_proj]:.2f} times one actor): beyond "
+         "that the per-call time no longer falls with the share while the protocol cost per step stays."
+         if best_proj < max(proj) else f"The projection still falls at {best_proj} actors ({p1 / proj[best_proj]:.2f}"
+         " times one actor).")
+        + " It assumes the protocol cost measured here on loopback; across machines each step also pays the "
+        "network round trip.",
+        "",
+    ]
+    if notes:
+        md += notes + [""]
+    return "\n".join(md)
+
+
 def render(out: dict, name: str) -> str:
     if out.get("benchmark") == "pi05_gpu_edit":
         return render_pi05_gpu(out, name)
+    if out.get("benchmark") == "distributed_eval":
+        return render_distributed_eval(out, name)
     m, code = out["machine"], out.get("code") or {}
     notes: list[str] = []
     commit = code_cell(out, notes, name) if code else "not recorded"
