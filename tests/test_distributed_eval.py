@@ -85,8 +85,11 @@ def test_a_policy_drawing_its_own_noise_runs_with_a_warning(ray_cluster):
     task = reg.create("task", "push_t", {"max_episode_steps": 16})
     policy = reg.create("backbone", "diffusion_policy").load(ZooStore(ROOT / "zoo").resolve("push_t/dp-base@2").path)
     with pytest.warns(RuntimeWarning, match="draw_noise"):
-        eps = rollout_distributed(task, _foreign(policy), SEEDS[:2], Cluster(actors=2))
+        # actors of another shape than the kept ones: those are stopped, so that these get the CPUs
+        eps = rollout_distributed(task, _foreign(policy), SEEDS[:2], Cluster(actors=2, cpus_per_actor=0.5))
     assert len(eps) == 2 and all(len(e) == 16 for e in eps)
+    with pytest.raises(ValueError, match="do not fit"):
+        rollout_distributed(task, policy, SEEDS[:3], Cluster(actors=3))
 
 
 def test_noise_rows_give_a_share_of_the_whole_batch_draw(push_t):

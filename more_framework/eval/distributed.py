@@ -140,7 +140,7 @@ class ShardActor:
         return True
 
 
-#: actors kept for the next rollout: the Ray job they belong to and, per (CPUs, GPUs) per actor, the handles
+#: actors kept for the next rollout: the Ray job they belong to and, for one (CPUs, GPUs) per actor, the handles
 _pool: dict = {"job": None, "actors": {}}
 
 
@@ -149,6 +149,12 @@ def _actors(ray, cluster: Cluster, n: int) -> list:
     if _pool["job"] != job:  # a new Ray session: the old handles are gone
         _pool.update(job=job, actors={})
     key = (cluster.cpus_per_actor, cluster.gpus_per_actor)
+    cpus = ray.cluster_resources().get("CPU", 0)
+    if n * key[0] > cpus:  # Ray would wait for the CPUs forever
+        raise ValueError(f"{n} actors of {key[0]:g} CPUs each do not fit the cluster's {cpus:g} CPUs: set fewer "
+                         "actors, or a smaller cpus_per_actor")
+    for other in [k for k in _pool["actors"] if k != key]:  # kept actors of another shape would hold the CPUs
+        _drop_actors(ray, list(_pool["actors"].pop(other)[1]))
     cls, have = _pool["actors"].setdefault(key, (ray.remote(num_cpus=key[0], num_gpus=key[1])(ShardActor), []))
     while len(have) < n:
         have.append(cls.remote(max(1, int(cluster.cpus_per_actor))))
