@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     one = next((r for r in runs if r["actors"] == 1), runs[0])
     env_s_per_step = one["env_s"] / sum(len(e) for e in local)
     overhead = statistics.median(r["protocol_s_per_step"] for r in runs)
-    proj_actors = [1, 2, 4, 8, 16, 32, 64]
+    proj_actors = sorted({n for n in (1, 2, 4, 8, 16, 32) if n < a.rollouts} | {a.rollouts})  # <= 1 env each
     out = {
         "benchmark": KIND,
         "machine": {"cpu": cpu_name(), "cpus": os.cpu_count(), "torch": torch.__version__, "ray": ray.__version__,

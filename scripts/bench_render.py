@@ -125,8 +125,8 @@ def render_distributed_eval(out: dict, name: str) -> str:
         f"distributed configuration, {best['actors']} actor{'s' if best['actors'] > 1 else ''}, ran "
         f"{best['speedup_vs_local']:.2f} times as fast as the local evaluation"
         + f" with {m['torch_threads_local']} torch threads and {loc['wall_s_1_thread'] / best['wall_s']:.2f} times as "
-        f"fast as the local evaluation with one. "
-        + (f"More actors were slower than one: the slowest actor's compute per step rose from "
+        f"fast as the local evaluation with one."
+        + (f" More actors were slower than one: the slowest actor's compute per step rose from "
            f"{1e3 * one['critical_s_per_step']:.0f} ms (one actor, the whole batch) to "
            + ", ".join(f"{1e3 * r['critical_s_per_step']:.0f} ms ({r['actors']} actors)" for r in runs if r is not one)
            + f", although each share is smaller: the actors share these {m['cpus']} CPUs with the driver and any "
@@ -156,8 +156,9 @@ def render_distributed_eval(out: dict, name: str) -> str:
         "",
         (f"The projection is fastest at {best_proj} actors ({p1 / proj[best_proj]:.2f} times one actor): beyond "
          "that the per-call time no longer falls with the share while the protocol cost per step stays."
-         if best_proj < max(proj) else f"The projection still falls at {best_proj} actors ({p1 / proj[best_proj]:.2f}"
-         " times one actor).")
+         if best_proj < max(proj) else f"The projection still falls at {best_proj} actors, one environment each "
+         f"({p1 / proj[best_proj]:.2f} times one actor), where the per-call floor (batch 1) and the protocol cost "
+         "remain.")
         + " It assumes the protocol cost measured here on loopback; across machines each step also pays the "
         "network round trip.",
         "",
