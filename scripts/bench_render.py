@@ -128,6 +128,11 @@ def render_overhead(out: dict, name: str) -> str:
     for row in sc["eval_vs_rollouts"]:
         md.append(f"| {row['rollouts']} | {row['workers']} | {row['env_steps']} | {row['wall_s']:.1f} |")
     md.append("")
+    if notes:
+        md += notes + [""]
+    return "\n".join(md)
+
+
 def render_distributed_eval(out: dict, name: str) -> str:
     """The page of a `benchmarks/bench_distributed_eval.py` record: evaluation wall time against Ray actors beside
     the local batched evaluation, the protocol's cost per step, the agreement of the episodes, and the projection
