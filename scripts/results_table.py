@@ -133,16 +133,19 @@ PILLARS_MULTI = [
 
 # --------------------------------------------------------------------------------------------- knife handover
 _KNIFE_T = "'targets=[[handle_first],[blade_first]]'"
-_KN = f"more apply specs/knife_handover.yaml name=knife_3seeds {SEEDS} {_KNIFE_T} {NOPUB}"
+# the knife spec leaves the wider-start evaluation off (it would lengthen the README's first command): the rows turn
+# it on
+_WIDE = "'eval.robustness={split: eval_wide}'"
+_KN = f"more apply specs/knife_handover.yaml name=knife_3seeds {SEEDS} {_KNIFE_T} {_WIDE} {NOPUB}"
 # the paper's knife handover is on a real Franka (20 rollouts per target); ours is the MuJoCo scene, 50 per target
 KNIFE_ROWS = [
     Row("Original policy", "knife_3seeds", "base", _KN + BASE_ROWS, "45.0 / 50.0 | 90.0 / 90.0"),
     Row("MoRE (40 + 40 demos, gamma 0.005)", "knife_3seeds", "edited", _KN,
         "70.0 / 80.0 | 85.0 / 95.0"),
     Row("CPL (one training seed, handle-first)", "knife_compare", "compare:cpl",
-        "more compare specs/knife_handover.yaml name=knife_compare --methods cpl"),
+        f"more compare specs/knife_handover.yaml name=knife_compare {_WIDE} --methods cpl"),
     Row("DynaGuide (guided flow sampling)", "knife_compare_dg3", "compare:dynaguide",
-        f"more compare specs/knife_handover.yaml name=knife_compare_dg3 {SEEDS} {_KNIFE_T} --methods dynaguide"),
+        f"more compare specs/knife_handover.yaml name=knife_compare_dg3 {SEEDS} {_KNIFE_T} {_WIDE} --methods dynaguide"),
     _filtered("knife_handover", ("handle_first", "blade_first"), 6000, NOPUB, None, backbone="pi05"),
 ]
 

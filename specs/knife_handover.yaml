@@ -36,6 +36,8 @@ edit:
   steps: 300
   lr: 3.0e-5
   batch_size: 32
+# eval.robustness={split: eval_wide} also evaluates from wider knife positions (docs/tasks/knife_handover.md); off
+# here to keep this first command short, on in the results rows (sweeps/knife.yaml)
 eval:
   seeds: 50
   training_seeds: [0]
