@@ -66,6 +66,7 @@ from .resolve import (
     resolve_spec,
 )
 from .runtime import (
+    busy_cores_warning,
     finalize_policy,
     needs_finalize,
     prepare_policy,
@@ -154,6 +155,7 @@ def prepare(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = 
     threads_before = torch.get_num_threads()
     if spec.runtime.threads is not None:  # for this run: restored by Prepared.release()
         torch.set_num_threads(spec.runtime.threads)
+    warn_if_cores_busy()
     # the fingerprint of the code that computes this run's numbers, taken before any of it runs
     code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -264,6 +266,17 @@ def evaluate_base_robust(r: Resolved, spec: EditSpec, base) -> dict[tuple, Rates
         success += [e.success for e in eps]
         modes += m
     return {t_: Rates(**rollout_summary(success, modes, t_)) for t_ in spec.target_sets()}
+
+
+def warn_if_cores_busy() -> None:
+    """Say so when torch's threads cannot all have a free core (:func:`~.runtime.busy_cores_warning`)."""
+    try:
+        cpus, load = len(os.sched_getaffinity(0)), os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return
+    w = busy_cores_warning(torch.get_num_threads(), cpus, load)
+    if w:
+        console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
 
 
 def claim_output_dir(spec: EditSpec, source: str = "<spec>") -> tuple[Path, IO]:

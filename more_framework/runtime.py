@@ -337,3 +337,17 @@ def memory_estimate(resolved, spec, runtime_policy: nn.Module | None = None) -> 
             f"gradients {gib(mem.gradients)} + AdamW {gib(mem.optimizer)} + activations ~{gib(mem.activations)} "
             f"({batch_note}{', gradient checkpointing' if rt.gradient_checkpointing else ''}; {t:,} of {n:,} "
             f"parameters trained{note})" + (f"; the device has {gib(mem.capacity)}" if mem.capacity else ""))
+
+
+def busy_cores_warning(threads: int, cpus: int, load: float) -> str | None:
+    """A warning when torch's ``threads`` cannot all have a core: the 1-minute ``load`` average leaves fewer than
+    ``threads`` of the ``cpus`` free. Threads that outnumber the free cores wait on each other at every operation
+    (an edit can run many times slower than on one thread); None when they fit or run alone."""
+    if threads <= 1:
+        return None
+    free = cpus - load
+    if free >= threads - 0.5:
+        return None
+    return (f"the machine is busy (load average {load:.1f} on {cpus} cores) and torch runs {threads} threads: "
+            "threads that outnumber the free cores wait on each other and can be many times slower than one; set "
+            "runtime.threads (for example runtime.threads=1) or run on an idle machine")

@@ -136,3 +136,25 @@ def test_config_rejects_bad_horizon():
     with pytest.raises(ValueError, match="divisible"):
         DiffusionPolicyBackbone().build({"down_dims": [8, 16, 32], "horizon": 10}, obs_shapes={"state": (5,)},
                                         action_dim=2)
+
+
+def test_anchor_loss_is_zero_against_itself_and_trains_only_the_edited_policy(policy):
+    import copy
+
+    b = batch()
+    policy.fit_normalizers(b["obs"], b["action"])
+    base = copy.deepcopy(policy)
+    g = torch.Generator().manual_seed(3)
+    assert torch.allclose(policy.anchor_loss(b, base, generator=g), torch.zeros(6), atol=1e-12)
+    with torch.no_grad():
+        for p in policy.model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    loss = policy.anchor_loss(b, base, generator=torch.Generator().manual_seed(3))
+    assert loss.shape == (6,) and (loss > 0).all()
+    loss.mean().backward()
+    assert all(p.grad is None for p in base.parameters())  # the reference is not differentiated
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.model.parameters())
+    # the same noised inputs for both: with the reference's weights copied back the distance vanishes again
+    base.load_state_dict(policy.state_dict())
+    assert torch.allclose(policy.anchor_loss(b, base, generator=torch.Generator().manual_seed(3)), torch.zeros(6),
+                          atol=1e-12)

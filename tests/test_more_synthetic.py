@@ -85,3 +85,33 @@ def test_more_edit_redirects_toward_the_target_mode(bimodal_policy, target, reta
     assert type(res.policy) is type(bimodal_policy)
     # the base policy itself is untouched
     assert 0.3 < up_fraction(bimodal_policy) < 0.7
+
+
+def test_the_anchor_keeps_desired_mode_predictions_near_the_base_and_trades_off_the_redirect(bimodal_policy):
+    """edit.anchor (beyond the paper): with weight 1 the edit still moves the policy to the target mode and its noise
+    predictions on desired-mode samples stay nearer the base policy's than without it. The anchor compares the two
+    at the same noised chunk, and where the noise is high the base predicts the mixture of both modes (the state
+    does not say which): a heavy anchor (10) pulls against the redirect and leaves the edit short of the target."""
+    fx = DPActionReconstruction()
+    tr, va = make_windows(1024, 1), make_windows(256, 2)
+    x, y = cache_features(fx, bimodal_policy, tr, draws=2, seed=0)
+    xv, yv = cache_features(fx, bimodal_policy, va, draws=2, seed=1)
+    clf = train_classifier(x, y, xv, yv, 2, max_epochs=15, seed=0)
+    des = lambda w: w.subset(w.mode == 0)  # noqa: E731
+    und = lambda w: w.subset(w.mode != 0)  # noqa: E731
+    drift, up = {}, {}
+    for anchor in (0.0, 1.0, 10.0):
+        s = EditSettings(gamma=0.05, tau=0.5, steps=120, lr=1e-3, batch_size=128, val_every=20, anchor=anchor)
+        res = run_edit(bimodal_policy, fx, clf.classifier, des(tr), und(tr), des(va), und(va), target_mask([0], 2),
+                       s, seed=0)
+        up[anchor] = up_fraction(res.policy)
+        keys = set(res.history[-1])
+        assert ("anchor" in keys and "val_anchor" in keys) == bool(anchor)
+        if anchor:
+            assert res.history[0]["val_anchor"] == pytest.approx(0.0, abs=1e-12)  # step 0 is the base itself
+        v = des(va).batch(torch.arange(len(des(va))))
+        with torch.no_grad():
+            drift[anchor] = float(res.policy.anchor_loss(v, bimodal_policy,
+                                                         generator=torch.Generator().manual_seed(5)).mean())
+    assert up[0.0] > 0.85 and up[1.0] > 0.85 and drift[1.0] < drift[0.0]
+    assert up[10.0] < up[1.0]

@@ -596,3 +596,13 @@ def test_a_bfloat16_edit_through_the_engine_publishes_the_base_network(dp_worksp
         assert set(changed) <= {f"{n}.weight" for n, m in dp.named_modules() if isinstance(m, torch.nn.Linear)}
     else:
         assert any("conv" in k or "blocks" in k for k in changed)
+
+
+def test_busy_cores_are_warned_about_only_when_threads_outnumber_the_free_ones():
+    from more_framework.runtime import busy_cores_warning
+
+    assert busy_cores_warning(2, 2, 0.3) is None          # an idle machine: both threads have a core
+    assert busy_cores_warning(1, 2, 5.0) is None          # one thread never waits for another
+    assert busy_cores_warning(4, 16, 8.0) is None         # enough free cores
+    w = busy_cores_warning(2, 2, 1.2)                     # another job holds a core
+    assert w and "load average 1.2 on 2 cores" in w and "runtime.threads" in w

@@ -33,6 +33,7 @@ class EditSettings:
     redirect: bool = True
     ema: float | None = None
     patience: int | None = None  # held-out checks without a new best before the edit stops (None: all steps)
+    anchor: float = 0.0  # weight of the anchor to the base on desired samples (0: off, the paper's objective)
 
 
 @dataclass
@@ -47,8 +48,9 @@ class EditResult:
 
 def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
                        des: dict | None, undes: dict | None, in_target: torch.Tensor, s: EditSettings,
-                       generator: torch.Generator | None = None) -> ObjectiveTerms:
-    """The MoRE objective on one desired batch and one undesired batch."""
+                       generator: torch.Generator | None = None, reference: Policy | None = None) -> ObjectiveTerms:
+    """The MoRE objective on one desired batch and one undesired batch (plus, with ``s.anchor``, the anchor to
+    the frozen ``reference`` policy on the desired batch)."""
     retain = red = gate = None
     if s.retain and des is not None:
         retain = policy.bc_loss(des, generator=generator)
@@ -59,7 +61,13 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
     if retain is None and red is None:
         raise ValueError("the edit has no samples: no desired-mode data for retain and no undesired-mode data "
                          "for redirect")
-    return more_objective(retain, red, gate, s.gamma)
+    terms = more_objective(retain, red, gate, s.gamma)
+    if s.anchor and des is not None:
+        if reference is None:
+            raise ValueError("edit.anchor needs the base policy to anchor to")
+        terms.anchor = policy.anchor_loss(des, reference, generator=generator).mean()
+        terms.total = terms.total + s.anchor * terms.anchor
+    return terms
 
 
 def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
@@ -92,17 +100,18 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
             if len(des_train) else None
         und = undes_train.batch(torch.randint(0, len(undes_train), (s.batch_size,), generator=gen)) \
             if len(undes_train) else None
-        t = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen)
-        return t.total, {"retain": t.retain, "redirect": t.redirect, "gate": t.gate_fraction}
+        t = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen, reference=base)
+        extras = {"retain": t.retain, "redirect": t.redirect, "gate": t.gate_fraction}
+        return t.total, ({**extras, "anchor": t.anchor} if t.anchor is not None else extras)
 
     def held_out():
         policy.eval()
         with torch.no_grad():
             v = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
-                                   generator=torch.Generator().manual_seed(10_000 + seed))
+                                   generator=torch.Generator().manual_seed(10_000 + seed), reference=base)
         policy.train()
-        return float(v.total), {"val_retain": float(v.retain), "val_redirect": float(v.redirect),
-                                "val_gate": v.gate_fraction}
+        extras = {"val_retain": float(v.retain), "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}
+        return float(v.total), ({**extras, "val_anchor": float(v.anchor)} if v.anchor is not None else extras)
 
     # the base policy (step 0) is reported but is not a candidate: the result is always an edited checkpoint;
     # with EMA on (as in the backbones' training recipe) the checkpoints are the EMA weights

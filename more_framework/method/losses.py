@@ -46,6 +46,8 @@ class ObjectiveTerms:
     redirect: torch.Tensor
     gate_fraction: float
     n_redirected: int
+    #: the anchor to the base policy on desired samples (``edit.anchor``; zero when off), included in ``total``
+    anchor: torch.Tensor | None = None
 
 
 def more_objective(retain_per_sample: torch.Tensor | None, redirect_per_sample: torch.Tensor | None,

@@ -187,6 +187,13 @@ class Policy(nn.Module):
         """The backbone's own imitation loss per sample, shape ``(B,)`` (MoRE's retain loss)."""
         raise NotImplementedError
 
+    def anchor_loss(self, batch: dict, reference: Policy, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Per-sample distance, shape ``(B,)``, between this policy's and the frozen ``reference`` policy's
+        predictions on the same noised inputs of ``batch`` (the edit's optional anchor to the base policy,
+        ``edit.anchor``; for a diffusion policy the squared difference of the predicted noise, which bounds the KL
+        between the two reverse processes). Optional: a backbone without it cannot run an edit with an anchor."""
+        raise NotImplementedError(f"{type(self).__name__} has no anchor_loss: edit.anchor needs one")
+
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
         """The unchanged inference call: observation history ``(B, n_obs, ...)`` -> actions ``(B, n, A)``."""
         raise NotImplementedError

@@ -93,6 +93,14 @@ class DiffusionPolicy(Policy):
                                                            generator=generator)
         return ((eps_hat - noise) ** 2).mean(dim=(1, 2))
 
+    def anchor_loss(self, batch: dict, reference: DiffusionPolicy, generator: torch.Generator | None = None):
+        """Per-sample squared difference of this policy's and ``reference``'s predicted noise at the same noised
+        action chunk and diffusion step, shape ``(B,)`` (the reference is not differentiated)."""
+        cond, _, _, timesteps, x_t, eps_hat = self.noisy_prediction(batch, generator=generator)
+        with torch.no_grad():
+            eps_ref = reference.model(x_t, timesteps, reference.condition(batch["obs"]))
+        return ((eps_hat - eps_ref) ** 2).mean(dim=(1, 2))
+
     def predicted_clean_action(self, x_t: torch.Tensor, eps_hat: torch.Tensor, timesteps: torch.Tensor):
         """``x0_hat = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t)`` (normalised action space)."""
         abar = self.alphas_cumprod.to(x_t.device)[timesteps].view(-1, 1, 1)

@@ -6,9 +6,23 @@ Its settings are the spec sections it owns, ``classifier`` and ``edit`` (:mod:`.
 
 from __future__ import annotations
 
-from more_framework.plugin_api import EditMethod, MethodContext, MethodOutput, console, edit_policy, fit_mode_classifier
+from more_framework.plugin_api import (
+    EditMethod,
+    MethodContext,
+    MethodOutput,
+    Policy,
+    console,
+    edit_policy,
+    fit_mode_classifier,
+)
 
 from .more_spec import ClassifierSection, EditSection, MoREOptions
+
+
+def _has_anchor(policy) -> bool:
+    """Whether the policy (or the policy a runtime wrapper holds) overrides ``Policy.anchor_loss``."""
+    inner = getattr(policy, "base_model", policy)
+    return any(type(p).anchor_loss is not Policy.anchor_loss for p in (policy, inner) if isinstance(p, Policy))
 
 
 class MoREMethod(EditMethod):
@@ -24,6 +38,10 @@ class MoREMethod(EditMethod):
         self._classifiers: dict[int, object] = {}
 
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
+        edit = ctx.section("edit", EditSection)
+        if edit.anchor and not _has_anchor(ctx.base):  # before the classifier is fitted
+            raise ValueError(f"edit.anchor={edit.anchor}: the backbone's policy ({type(ctx.base).__name__}) has no "
+                             "anchor_loss; use edit.anchor=0 (the paper's objective) or a backbone that has one")
         cfg = ctx.section("classifier", ClassifierSection)
         clf = fit_mode_classifier(ctx.extractor, ctx.base, ctx.data, cfg, seed=seed)
         self._classifiers[seed] = clf
@@ -53,7 +71,7 @@ class MoREMethod(EditMethod):
         e = report.settings.get("edit") or EditSection().model_dump()
         L = ["## Classifier and edit", "",
              f"Edit: gamma={e['gamma']}, tau={e['tau']}, steps={e['steps']}, lr={e['lr']}, retain={e['retain']}, "
-             f"redirect={e['redirect']}.", "",
+             f"redirect={e['redirect']}" + (f", anchor to the base={e['anchor']}" if e.get("anchor") else "") + ".", "",
              "| training seed | classifier held-out acc | target | best edit step | held-out loss | edit wall s |",
              "|---|---|---|---|---|---|"]
         for t in report.targets:

@@ -41,6 +41,10 @@ class EditSection(_Strict):
     patience: int | None = Field(default=None, ge=1, description="stop after this many held-out checks (every "
                                  "val_every steps) without a new best; none by default (all steps, as in the "
                                  "paper); the best checkpoint so far is kept either way")
+    anchor: float = Field(default=0.0, ge=0, description="weight of an anchor to the base policy on desired-mode "
+                          "samples (the backbone's anchor_loss: for Diffusion Policy the squared difference of the "
+                          "predicted noise, a bound on the KL between the reverse processes); 0: off, the paper's "
+                          "objective. Beyond the paper (docs/method.md)")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
 
