@@ -534,6 +534,8 @@ DIAGNOSTICS = [
     ("retain term only, the paper's editing set", "diag_push_t_retain_only_40_56"),
     ("full edit, every demonstration (150 + 150)", "diag_push_t_full_150_150"),
     ("retain term only, every demonstration", "diag_push_t_retain_only_150_150"),
+    ("full edit + anchor to the base (edit.anchor=1), the paper's editing set", "diag_push_t_full_anchor1_40_56"),
+    ("full edit + anchor to the base (edit.anchor=1), every demonstration", "diag_push_t_full_anchor1_150_150"),
 ]
 
 

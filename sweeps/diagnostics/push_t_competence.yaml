@@ -22,3 +22,12 @@ cells:
     record: diag_push_t_retain_only_150_150
     overrides: [*common, publish.enabled=false, eval.record_rerun=false, edit.redirect=false,
                 "data.per_mode={left: 150, right: 150}"]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: diag_push_t_full_anchor1_40_56
+    overrides: [*common, publish.enabled=false, eval.record_rerun=false, edit.anchor=1.0]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: diag_push_t_full_anchor1_150_150
+    overrides: [*common, publish.enabled=false, eval.record_rerun=false, edit.anchor=1.0,
+                "data.per_mode={left: 150, right: 150}"]
