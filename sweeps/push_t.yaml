@@ -31,6 +31,10 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_gamma0.02
     overrides: [*seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_anchor1
+    overrides: [edit.anchor=1.0, *seeds, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -1,6 +1,7 @@
 # Where does the edit's competence go (issue 17)? The Push-T edit toward `left` (the spec's gamma), one training
 # seed, evaluated on the spec's evaluation starts and on its wider starts (eval.robustness: eval_wide): the full
-# edit and the retain term alone, on the paper's editing set (40 + 56 demos) and on every demonstration of the
+# edit, the retain term alone and the full edit with edit.anchor=1, on the paper's editing set (40 + 56 demos) and on
+# every demonstration of the
 # dataset (150 + 150: more retain data, wider coverage). Diagnostics, not results: docs/method.md reads them.
 #   more sweep sweeps/diagnostics/push_t_competence.yaml
 description: Push-T competence diagnostics (edit terms x editing-data size)
