@@ -132,7 +132,7 @@ def test_the_default_runtime_is_the_old_edit():
     ("runtime.trainable=[llm, llm]", "runtime.trainable: trainable lists a group twice"),
     ("runtime.gradient_checkpointing=maybe", "runtime.gradient_checkpointing: Input should be a valid boolean"),
     ("runtime.devices=cpu", "runtime.devices: unknown key; allowed keys here: device, dtype, gradient_checkpointing, "
-                            "lora, trainable"),
+                            "lora, threads, trainable"),
 ])
 def test_runtime_errors_name_the_field_and_what_is_allowed(override, expected):
     with pytest.raises(SpecError) as e:

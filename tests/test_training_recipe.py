@@ -27,6 +27,21 @@ def _cli(*args: str) -> tuple[int, str]:
     return r.exit_code, r.stdout + r.stderr
 
 
+def _without_later_fields(dumped: dict, recorded: dict) -> dict:
+    """``dumped`` without the fields the schema gained after ``recorded`` was written and that are unset (None) in
+    it: an optional section added later (``eval.robustness``, ``eval.ray``) changes nothing a checkpoint was trained
+    with. Every other field must be there and equal."""
+    out = {}
+    for k, v in dumped.items():
+        if k not in recorded:
+            if v is None:
+                continue
+        elif isinstance(v, dict) and isinstance(recorded[k], dict):
+            v = _without_later_fields(v, recorded[k])
+        out[k] = v
+    return out
+
+
 @pytest.mark.parametrize("spec_path", sorted((ROOT / "specs" / "train").glob("*.yaml")), ids=lambda p: p.stem)
 def test_shipped_train_specs_resolve_to_the_recipes_their_zoo_entries_record(spec_path):
     """The validated recipe changes nothing the shipped checkpoints were trained with: each training spec's
@@ -39,7 +54,8 @@ def test_shipped_train_specs_resolve_to_the_recipes_their_zoo_entries_record(spe
     resolved = training_recipe(spec, default_registry().create("backbone", spec.backbone.name), str(spec_path))
     assert resolved.recipe.to_dict() == prov["training"]["recipe"]
     assert list(resolved.recipe.to_dict()) == list(prov["training"]["recipe"])
-    assert json.dumps(spec.model_dump(mode="json"), sort_keys=True) == json.dumps(prov["spec"], sort_keys=True)
+    dumped = _without_later_fields(spec.model_dump(mode="json"), prov["spec"])
+    assert json.dumps(dumped, sort_keys=True) == json.dumps(prov["spec"], sort_keys=True)
     # the built-in backbones name every key but the two that never change the weights
     assert {k for k, s in resolved.sources.items() if s == SOURCE_FRAMEWORK} <= {"checkpoint_every", "log_every"}
 
