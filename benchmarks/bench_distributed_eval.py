@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_render import render  # noqa: E402
+from machine import cpu_name  # noqa: E402
 
 from more_framework.atomic import write_text_atomic  # noqa: E402
 from more_framework.eval.distributed import Cluster, rollout_distributed  # noqa: E402
@@ -49,16 +50,6 @@ from more_framework.zoo.store import ZooStore  # noqa: E402
 #: the benchmark kind scripts/bench_render.py renders this record with
 KIND = "distributed_eval"
 SEED_START = 100_000
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def parse(argv: list[str]) -> argparse.Namespace:

@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_render import render  # noqa: E402
+from machine import cpu_name  # noqa: E402
 
 from more_framework.atomic import write_text_atomic  # noqa: E402
 from more_framework.engine import compare_architecture, load_editing_data, loaded_checkpoints  # noqa: E402
@@ -34,16 +35,6 @@ from more_framework.records import modules_used  # noqa: E402
 from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec  # noqa: E402
 from more_framework.zoo.provenance import code_fingerprint  # noqa: E402
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main(argv: list[str]) -> int:

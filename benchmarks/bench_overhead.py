@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench_render import plot_overhead, render  # noqa: E402
+from machine import cpu_name  # noqa: E402
 
 from more_framework.atomic import write_text_atomic  # noqa: E402
 from more_framework.engine import load_editing_data, loaded_checkpoints  # noqa: E402
@@ -56,16 +57,6 @@ from more_framework.spec.loader import load_spec  # noqa: E402
 from more_framework.zoo.provenance import code_fingerprint  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _settings(edit) -> EditSettings:

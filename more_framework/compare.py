@@ -11,7 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .engine import MethodRun, loaded_checkpoints, method_settings, prepare, run_method  # noqa: E402
+from .engine import MethodRun, loaded_checkpoints, method_settings, prepare, run_method, write_atomic  # noqa: E402
 from .eval.metrics import wilson_interval  # noqa: E402
 from .plugin_api.interfaces import EditMethod  # noqa: E402
 from .plugin_api.manager import default_registry  # noqa: E402
@@ -107,7 +107,7 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
         out = p.out / "compare"
         out.mkdir(parents=True, exist_ok=True)
         report = compare_report(p, spec, runs, created, time.time() - t0)
-        (out / "compare.json").write_text(report.to_json())
+        write_atomic(out / "compare.json", report.to_json())
         _markdown(report, out / "compare.md")
         _bar_plot(report, out / "compare.png")
         _rollouts_plot(p, spec, runs, out / "rollouts.png")
@@ -118,37 +118,31 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
     return report
 
 
-def _robust(r: MethodRun, side: str) -> dict | None:
-    """Per target, the ``side`` policy's counts from the wider starts; None when the run had none."""
-    rows = {t.label: getattr(t, f"{side}_robust") for t in r.targets}
-    return {k: _counts(v) for k, v in rows.items()} if rows and all(v is not None for v in rows.values()) else None
+def _with_robust(row: CompareRow, r: MethodRun, side: str) -> CompareRow:
+    """``row`` with the ``side`` policy's per-target counts from the wider starts, when the run has them (the
+    field stays unset otherwise, so a comparison without them is written as before)."""
+    wide = {t.label: getattr(t, f"{side}_robust") for t in r.targets}
+    if wide and all(v is not None for v in wide.values()):
+        row.per_target_robust = {k: _counts(v) for k, v in wide.items()}
+    return row
 
 
 def _base_row(first: MethodRun) -> CompareRow:
     """The original policy's line: the base rates the first method's run measured."""
-    row = CompareRow(method="original policy", kind="-", sr=first.summary.base.sr, tcr=first.summary.base.tcr,
-                     latency_ratio=1.0, edit_s_per_target=0.0,
-                     per_target={t.label: _counts(t.base) for t in first.targets})
-    if (wide := _robust(first, "base")) is not None:
-        row.per_target_robust = wide
-    return row
+    return _with_robust(CompareRow(method="original policy", kind="-", sr=first.summary.base.sr,
+                                   tcr=first.summary.base.tcr, latency_ratio=1.0, edit_s_per_target=0.0,
+                                   per_target={t.label: _counts(t.base) for t in first.targets}), first, "base")
 
 
 def _method_row(r: MethodRun, method: EditMethod, options: dict, spec: EditSpec) -> CompareRow:
-    row = _method_row_core(r, method, options, spec)
-    if (wide := _robust(r, "edited")) is not None:
-        row.per_target_robust = wide
-    return row
-
-
-def _method_row_core(r: MethodRun, method: EditMethod, options: dict, spec: EditSpec) -> CompareRow:
-    return CompareRow(method=r.name, kind=r.kind, sr=r.summary.edited.sr, tcr=r.summary.edited.tcr,
-                      latency_ratio=r.latency["ratio"] if r.latency else None,
-                      latency_ms=r.latency["edited_ms"] if r.latency else None,
-                      edit_s_per_target=r.timing["edit_s_per_target"], options=dict(options),
-                      per_target={t.label: _counts(t.edited) for t in r.targets},
-                      per_seed={t.label: [_seed_counts(s) for s in t.edited.per_seed] for t in r.targets},
-                      settings=method_settings(method, spec))
+    row = CompareRow(method=r.name, kind=r.kind, sr=r.summary.edited.sr, tcr=r.summary.edited.tcr,
+                     latency_ratio=r.latency["ratio"] if r.latency else None,
+                     latency_ms=r.latency["edited_ms"] if r.latency else None,
+                     edit_s_per_target=r.timing["edit_s_per_target"], options=dict(options),
+                     per_target={t.label: _counts(t.edited) for t in r.targets},
+                     per_seed={t.label: [_seed_counts(s) for s in t.edited.per_seed] for t in r.targets},
+                     settings=method_settings(method, spec))
+    return _with_robust(row, r, "edited")
 
 
 def compare_report(p, spec: EditSpec, runs: list[MethodRun], created: list[tuple[EditMethod, dict]],

@@ -172,6 +172,13 @@ def _counts(d) -> tuple[int, int, int]:
     return int(d["completed_in_target"]), int(d["completed"]), int(d["n"])
 
 
+def _pooled_counts(rates: list | None) -> tuple[int, int, int] | None:
+    """(in S, completed, n) of several rate rows together; None when there are none or one is missing."""
+    if not rates or any(x is None for x in rates):
+        return None
+    return tuple(sum(_counts(x)[i] for x in rates) for i in range(3))
+
+
 def _latency_of(lat: Latency | None) -> str:
     if not lat or lat.ratio is None:
         return ""
@@ -203,17 +210,14 @@ def cells(row: Row) -> Cells | None:
         if x is None:
             return None
         lat = f"{x.latency_ratio:.2f}" if x.latency_ratio else ""
-        wide = x.per_target_robust
-        pooled_wide = tuple(sum(_counts(v)[i] for v in wide.values()) for i in range(3)) if wide else None
-        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s, pooled_wide)
+        wide = list(x.per_target_robust.values()) if x.per_target_robust else None
+        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s, _pooled_counts(wide))
     r = run_report(reps[0])
     kind = "base" if row.kind == "base" else "edited"
     per = {t.label: _counts(getattr(t, kind)) for t in r.targets}
     lat = "1.00" if kind == "base" else _latency_of(r.latency)
-    wide = [getattr(t, f"{kind}_robust") for t in r.targets]
-    pooled_wide = (tuple(sum(_counts(w)[i] for w in wide) for i in range(3))
-                   if wide and all(w is not None for w in wide) else None)
-    return Cells(per, reps, lat, r.timing.get("total_s"), pooled_wide)
+    return Cells(per, reps, lat, r.timing.get("total_s"), _pooled_counts([getattr(t, f"{kind}_robust")
+                                                                          for t in r.targets]))
 
 
 def _avg_max(values: list[float]) -> str:
