@@ -268,6 +268,48 @@ def sweep(
 
 
 @app.command()
+def tune(
+    spec: Path = typer.Argument(..., help="edit spec (YAML) whose MoRE edit settings are chosen"),
+    overrides: list[str] | None = typer.Argument(None, help="key.path=value overrides of the spec"),
+    grid: list[str] = typer.Option(..., "--grid", help="an edit field and its candidate values, "
+                                   "edit.FIELD=V1,V2,... (repeatable: every combination is a candidate)"),
+    seeds: list[int] | None = typer.Option(None, "--seed", help="training seed to tune on (repeatable; default: "
+                                           "the spec's first eval.training_seeds)"),
+    share: float = typer.Option(0.9, "--share", min=0.0, max=1.0, help="share of the grid's largest held-out "
+                                "redirect a candidate must reach to be eligible"),
+    draws: int = typer.Option(4, "--draws", min=1, help="noise draws per held-out window when scoring"),
+    record: str | None = typer.Option(None, "--record", help="also write the result to results/records/NAME.json"),
+    overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
+):
+    """Choose MoRE's edit settings (e.g. gamma, the anchor) from held-out editing data only: every candidate of
+    the grid edits toward every target; the rule (docs/method.md) keeps the candidates that reach most of the
+    grid's held-out redirect and picks the one whose held-out retain loss grew least. No simulator is used."""
+    from .tune.run import parse_grid, run_tune
+
+    try:
+        g = parse_grid(grid)
+        _check_record(record, overwrite_record)
+        report = run_tune(spec, list(overrides or []), g, seeds=seeds, share=share, draws=draws)
+        _write_record(report, "tune", record, overwrite_record)
+    except _errors() as e:
+        _fail(e)
+    t = Table(title=f"more tune {report['name']}: held-out editing data, training seed(s) "
+                    f"{', '.join(map(str, report['training_seeds']))}")
+    for col in ("candidate", "redirected (held-out)", "retain loss vs base", "eligible", "chosen"):
+        t.add_column(col)
+    rule = report["rule"]
+    for i, c in enumerate(report["candidates"]):
+        t.add_row(", ".join(f"{k}={v}" for k, v in c["settings"].items()), f"{c['redirected']:.3f}",
+                  f"x{c['retain_ratio']:.3f}", "yes" if i in rule["eligible"] else "no",
+                  "<-" if i == report["chosen"]["index"] else "")
+    console.print(t)
+    console.print(f"base policy: redirected {rule['redirected_base']:.3f}; eligible from "
+                  f"{rule['redirect_threshold']:.3f} ({rule['share']:.0%} of the way to the grid's largest)",
+                  highlight=False)
+    print("CHOSEN=" + " ".join(report["chosen"]["overrides"]))
+
+
+@app.command()
 def demos(
     task: str = typer.Argument(..., help="task plugin name"),
     out: Path = typer.Option(..., "--out", help="dataset directory to write"),

@@ -1,7 +1,7 @@
 """Run records: the small, committed JSON files that every published number is generated from.
 
 A record is the run's own report (``report.json`` of ``more apply``, ``compare.json`` of ``more compare``, the
-training report of ``more train``, an evaluation of ``more zoo evaluate``) with the bulky parts left out (artifact
+training report of ``more train``, the candidates and choice of ``more tune``, an evaluation of ``more zoo evaluate``) with the bulky parts left out (artifact
 paths), wrapped with the command that made it. The report already carries the code fingerprint taken when the
 run started (commit, clean/dirty flag, one digest per source file, the plugin packages that took part), the full
 resolved spec, the environment and the zoo digests of what it loaded, so the record is enough to check a number
@@ -23,7 +23,7 @@ from pathlib import Path
 from .atomic import write_text_atomic
 
 FORMAT = "more-record/1"
-KINDS = ("apply", "compare", "train", "zoo_evaluate", "benchmark", "labeler_agreement")
+KINDS = ("apply", "compare", "train", "zoo_evaluate", "benchmark", "labeler_agreement", "tune")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
 #: keys of a report that point into the run's output directory (pictures, recordings): not part of a record
 _DROP = ("artifacts", "paths")

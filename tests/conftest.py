@@ -49,3 +49,33 @@ def train_tiny_base():
         return run_training(spec)
 
     return train
+
+
+#: a Diffusion Policy small enough to train in seconds (tests only)
+TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
+
+
+@pytest.fixture(scope="session")
+def tiny_push_t_ws(tmp_path_factory, train_tiny_base):
+    """A workspace with 5 + 5 Push-T demonstrations (``demos/``) and a tiny base policy trained on them for 20 steps
+    (``zoo/push_t/dp-base@1``)."""
+    from more_framework.data.demos import generate_demos
+    from more_framework.data.episodes import save_episodes
+    from more_plugins.push_t.task import PushTTask
+
+    ws = tmp_path_factory.mktemp("tiny_push_t")
+    task = PushTTask()
+    eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
+    save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
+    train_tiny_base("push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=20",
+                    "training.warmup_steps=2", "training.checkpoint_every=10", "eval.seeds=1",
+                    "task.options.max_episode_steps=8")
+    return ws
+
+
+@pytest.fixture(scope="session")
+def bimodal_policy():
+    """The bimodal toy Diffusion Policy of ``test_more_synthetic`` (up or down with equal probability), trained once."""
+    from test_more_synthetic import train_bimodal_policy
+
+    return train_bimodal_policy()

@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from test_more_synthetic import H, make_windows, train_bimodal_policy, up_fraction
+from test_more_synthetic import H, make_windows, up_fraction
 from test_pi05 import make_obs, randomize
 from torch import nn
 
@@ -27,8 +27,8 @@ def test_cpl_loss_hand_computed_with_bias():
 
 
 @pytest.fixture(scope="module")
-def bimodal():
-    return train_bimodal_policy()
+def bimodal(bimodal_policy):
+    return bimodal_policy
 
 
 def test_surrogate_is_relative_to_reference_at_shared_noise(bimodal):

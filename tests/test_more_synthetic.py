@@ -49,11 +49,6 @@ def train_bimodal_policy():
     return pol
 
 
-@pytest.fixture(scope="module")
-def bimodal_policy():
-    return train_bimodal_policy()
-
-
 def test_base_policy_is_mixed_mode(bimodal_policy):
     assert 0.3 < up_fraction(bimodal_policy) < 0.7
 

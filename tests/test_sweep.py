@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from conftest import TINY_DP
 
 from more_framework.records import write_record
 from more_framework.spec.loader import SpecError, load_yaml_model
@@ -18,7 +19,6 @@ from more_framework.sweep.plan import check_cells, expand, format_value, load_ce
 from more_framework.sweep.schema import SweepFile
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY_DP = "{down_dims: [16, 32], diffusion_step_embed_dim: 16, n_groups: 4}"
 TINY_EDIT = ["policy.checkpoint=zoo:push_t/dp-base@1", "targets=[[left]]", "data.per_mode={left: 5, right: 5}",
              "eval.seeds=2", "eval.latency_repeats=1", "eval.record_rerun=false", "task.options.max_episode_steps=16",
              "publish.enabled=false", "classifier.max_epochs=2", "classifier.feature_draws=1", "edit.steps=4",
@@ -172,19 +172,8 @@ def ray_cluster():
 
 
 @pytest.fixture(scope="module")
-def tiny_ws(tmp_path_factory, train_tiny_base):
-    from more_framework.data.demos import generate_demos
-    from more_framework.data.episodes import save_episodes
-    from more_plugins.push_t.task import PushTTask
-
-    ws = tmp_path_factory.mktemp("sweep")
-    task = PushTTask()
-    eps, _ = generate_demos(task, {"left": 5, "right": 5}, seed=3)
-    save_episodes(eps, ws / "demos", task="push_t", modes=list(task.modes))
-    train_tiny_base("push_t_dp_base", ws, f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}", "training.steps=20",
-                    "training.warmup_steps=2", "training.checkpoint_every=10", "eval.seeds=1",
-                    "task.options.max_episode_steps=8")
-    return ws
+def tiny_ws(tiny_push_t_ws):
+    return tiny_push_t_ws
 
 
 def _numbers(report: dict) -> list:
