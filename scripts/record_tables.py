@@ -41,16 +41,17 @@ def report(name: str) -> dict | None:
 
 
 def base_now(rep: dict) -> tuple[str, str] | None:
-    """``(spec, checkpoint)`` when the spec an apply/compare record ran now names another base checkpoint than the
+    """``(spec, checkpoint)`` when the spec an apply/compare/tune record ran now names another base checkpoint than the
     one the run loaded (``policy.checkpoint``, overrides in the command included); else ``None``."""
     import shlex
 
     from omegaconf import OmegaConf
 
     words = shlex.split(rep.get("_command") or "")
-    if len(words) < 3 or words[0] != "more" or words[1] not in ("apply", "compare"):
+    if len(words) < 3 or words[0] != "more" or words[1] not in ("apply", "compare", "tune"):
         return None
-    then = (rep.get("base") or {}).get("checkpoint") if isinstance(rep.get("base"), dict) else None
+    base = rep.get("base")
+    then = base.get("checkpoint") if isinstance(base, dict) else base if isinstance(base, str) else None
     spec = ROOT / words[2]
     if then is None or not spec.is_file():
         return None

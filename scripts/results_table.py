@@ -263,7 +263,7 @@ def table(rows, paper_label="paper") -> str:
             line += f" {p[0]} | {p[1]} |"
         lines.append(line)
     notes = list(dict.fromkeys(notes))
-    return "\n".join(lines + ([""] + notes if notes else []) + findings(rows) + _commands(rows))
+    return "\n".join(lines + ([""] + notes if notes else []) + findings(rows) + settings_note(rows) + _commands(rows))
 
 
 def _paper_avg(row: Row, part: int) -> float | None:
@@ -587,6 +587,121 @@ def diagnostics_block() -> str:
         "record)."])
 
 
+#: the `more tune` records (docs/method.md, "Choosing the edit's settings"): their choice, and which results rows
+#: run it
+TUNE_RECORDS = ["tune_push_t"]
+
+
+def _tuned_axes(rep: dict) -> dict:
+    return {axis: value for axis, value in rep["chosen"]["settings"].items()}
+
+
+def _spec_value(spec: dict, axis: str):
+    node = spec
+    for part in axis.split("."):
+        node = (node or {}).get(part) if isinstance(node, dict) else None
+    return node
+
+
+def settings_note(rows) -> list[str]:
+    """Which rows' edit settings are the choice of a `more tune` record on the same task, backbone and base, and
+    which were set by hand (a row whose record has no `edit` section, a baseline, is neither)."""
+    tunes = [(n, report(n)) for n in TUNE_RECORDS]
+    tunes = [(n, t) for n, t in tunes if t is not None]
+    chosen, hand = [], []
+    for row in rows:
+        if row.kind != "edited":
+            continue
+        rep = report(row.src)
+        if rep is None or not (rep.get("spec") or {}).get("edit"):
+            continue
+        base = (rep.get("base") or {}).get("checkpoint")
+        match = [n for n, t in tunes if t["task"] == rep.get("task") and t["backbone"] == rep.get("backbone")
+                 and t["base"] == base]
+        name = match[0] if match else None
+        tune = dict(tunes)[name] if name else None
+        if tune is not None and all(_spec_value(rep["spec"], a) == v for a, v in _tuned_axes(tune).items()):
+            chosen.append(f"{row.name} (`{name}`)")
+        else:
+            hand.append(row.name)
+    if not chosen and not hand:
+        return []
+    out = ["", "Edit settings (generated from the records):", ""]
+    if chosen:
+        out.append("- chosen on held-out editing data by `more tune`: " + "; ".join(chosen) + ".")
+    if hand:
+        out.append("- set by hand: "
+                   + "; ".join(hand) + ".")
+    return out
+
+
+def tune_block() -> str:
+    """Each `more tune` record: every candidate's held-out scores, the rule's threshold and the choice."""
+    parts = []
+    for name in TUNE_RECORDS:
+        rep = report(name)
+        if rep is None:
+            parts.append(f"`{name}`: not run (no record).")
+            continue
+        notes: list[str] = []
+        axes = list(rep["grid"])
+        rule = rep["rule"]
+        targets = [tuple(x["target"]) for x in rep["candidates"][0]["per_target"]]
+        head = ("| " + " | ".join(a.removeprefix("edit.") for a in axes) + " | held-out redirected, per target "
+                "| redirected, mean | retain loss vs base, mean | best edit step | eligible | chosen |")
+        lines = [f"{rep['task']} ({rep['backbone']}, base {rep['base']}), training seed(s) "
+                 f"{', '.join(map(str, rep['training_seeds']))}, {rep['editing_data']['val_windows']} held-out "
+                 f"windows; code {code_cell(rep, notes, name)}.", "", head,
+                 "|" + "---|" * (len(axes) + 6)]
+        for i, c in enumerate(rep["candidates"]):
+            per = ", ".join(f"{'+'.join(x['target'])} {x['redirected']:.3f}" for x in c["per_target"])
+            steps = ", ".join(str(x["best_step"]) for x in c["per_target"])
+            lines.append("| " + " | ".join(str(c["settings"][a]) for a in axes) + f" | {per} | "
+                         f"{c['redirected']:.3f} | x{c['retain_ratio']:.3f} | {steps} | "
+                         f"{'yes' if i in rule['eligible'] else 'no'} | {'**chosen**' if i == rep['chosen']['index'] else ''} |")
+        lines += ["", f"The base policy's held-out redirected share: {rule['redirected_base']:.3f} (targets "
+                  f"{', '.join('+'.join(t) for t in targets)}); eligible from {rule['redirect_threshold']:.3f} "
+                  f"({100 * rule['share']:.0f} % of the way from it to the grid's largest). Chosen: "
+                  f"`{' '.join(rep['chosen']['overrides'])}`. Command: `{rep['_command']}`; "
+                  f"{minutes(rep['timing']['total_s'])}."]
+        parts.append("\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else [])))
+    return "\n\n".join(parts)
+
+
+#: the Push-T records that evaluated wider starts: how the competence proxy of `more tune` (the held-out retain loss
+#: of the selected checkpoint over the base's, from each edit's own held-out checks) sits beside the wider-start TCR
+PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", *(name for _, name in DIAGNOSTICS)]
+
+
+def proxy_block() -> str:
+    lines = ["| record | edits (targets x training seeds) | held-out retain loss vs base at the kept step, mean "
+             "(range) | wider starts: TCR, base -> edited, pooled (95 % CI) | code |", "|---|---|---|---|---|"]
+    notes: list[str] = []
+    for name in PROXY_RECORDS:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| `{name}` | not run | | | no record |")
+            continue
+        r = run_report(rep)
+        ratios = []
+        for t in r.targets:
+            for ps in t.edited.per_seed:
+                h = {x["step"]: x for x in ps.edit.get("history", [])}
+                best = h.get(ps.edit.get("best_step"))
+                if best and 0 in h and h[0].get("val_retain"):
+                    ratios.append(best["val_retain"] / h[0]["val_retain"])
+        bw = _pooled_counts([t.base_robust for t in r.targets])
+        ew = _pooled_counts([t.edited_robust for t in r.targets])
+        if not ratios or bw is None or ew is None:
+            lines.append(f"| `{name}` | no wider starts or no held-out history | | | {code_cell(rep, notes, name)} |")
+            continue
+        lines.append(f"| `{name}` | {len(ratios)} | x{sum(ratios) / len(ratios):.3f} (x{min(ratios):.3f}-"
+                     f"x{max(ratios):.3f}) | {rate(bw[1], bw[2])} -> {rate(ew[1], ew[2])} | "
+                     f"{code_cell(rep, notes, name)} |")
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
 def documents() -> dict[Path, list[tuple[str, str, str]]]:
     """Every generated block: document -> [(marker, heading written before a new block, content)]."""
     results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
@@ -597,7 +712,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
             ROOT / "docs" / "zoo.md": [("entries", "", entries_block()),
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
-            ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block())],
+            ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
+                                          ("proxy", "", proxy_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())]}
 
 
