@@ -100,9 +100,15 @@ def make_record(report: dict, kind: str, name: str, command: str | None = None) 
 
 def _command() -> list[str]:
     argv = list(sys.argv)
-    if argv and argv[0].endswith("/more"):
+    if argv and is_more_program(argv[0]):
         argv[0] = "more"
     return argv
+
+
+def is_more_program(word: str) -> bool:
+    """Whether a command's first word runs the `more` command line: the entry point, or ``python -m
+    more_framework.cli`` (whose ``sys.argv[0]`` is the path of ``more_framework/cli.py``)."""
+    return word == "more" or word.endswith("/more") or word.replace("\\", "/").endswith("more_framework/cli.py")
 
 
 def write_record(report: dict, kind: str, name: str, root: str | Path | None = None,

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from more_framework.eval.metrics import wilson_interval  # noqa: E402
-from more_framework.records import load_record  # noqa: E402
+from more_framework.records import is_more_program, load_record  # noqa: E402
 from more_framework.zoo.provenance import source_files  # noqa: E402
 
 #: framework modules that format, print or record results without computing them
@@ -37,7 +37,16 @@ def current_files() -> dict[str, str]:
 def report(name: str) -> dict | None:
     """The record's report, with the command that made it under ``"_command"`` (for :func:`base_now`)."""
     rec = load_record(name)
-    return None if rec is None else {**rec["report"], "_command": rec.get("command", "")}
+    return None if rec is None else {**rec["report"], "_command": command_of(rec)}
+
+
+def command_of(rec: dict) -> str:
+    """The record's command as a user types it: a run started as ``python -m more_framework.cli`` recorded the
+    path of ``cli.py`` as its first word, which reads ``more`` here (the record itself is never changed)."""
+    words = (rec.get("command") or "").split(" ", 1)
+    if words and is_more_program(words[0]):
+        words[0] = "more"
+    return " ".join(words)
 
 
 def base_now(rep: dict) -> tuple[str, str] | None:

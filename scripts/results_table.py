@@ -597,10 +597,15 @@ def _tuned_axes(rep: dict) -> dict:
 
 
 def _spec_value(spec: dict, axis: str):
-    node = spec
-    for part in axis.split("."):
-        node = (node or {}).get(part) if isinstance(node, dict) else None
-    return node
+    """The value of ``edit.FIELD`` in a record's resolved spec; a field the spec predates has its default (the
+    value the run used: fields are added with the paper's behaviour as default)."""
+    from more_plugins.methods.more_spec import EditSection
+
+    section, _, field = axis.partition(".")
+    values = spec.get(section) or {}
+    if field in values:
+        return values[field]
+    return EditSection().model_dump().get(field) if section == "edit" else None
 
 
 def settings_note(rows) -> list[str]:

@@ -34,8 +34,9 @@ classifier:
   batch_size: 256
 
 edit:
-  gamma: 0.02              # the paper's grid is {0.002, 0.005}; on our Push-T policy 0.02 edits every seed fully
-                           # (docs/results.md: 100 / 100 SR over 3 training seeds, against 92.3 / 96.7 at 0.005)
+  gamma: 0.02              # `more tune` (held-out editing data only, no rollout) chose it from gamma 0.005 / 0.01 /
+                           # 0.02 x anchor 0 / 1 / 3: results/records/tune_push_t.json, docs/method.md. (It was
+                           # first set by hand after looking at evaluation SR; the paper's value is 0.005.)
   tau: 0.5
   steps: 300
   lr: 1.0e-4
