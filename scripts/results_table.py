@@ -61,6 +61,8 @@ PUSH_T_ROWS = [
         f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS} {NOPUB}", _PT_MORE),
     Row("MoRE + anchor to the base (gamma 0.02, edit.anchor=1: beyond the paper)", "push_t_anchor1", "edited",
         f"more apply specs/push_t.yaml name=push_t_anchor1 edit.anchor=1.0 {SEEDS} {NOPUB}"),
+    Row("MoRE + anchor 3 to the base (gamma 0.02, edit.anchor=3: beyond the paper, not more tune's choice)",
+        "push_t_anchor3", "edited", f"more apply specs/push_t.yaml name=push_t_anchor3 edit.anchor=3.0 {SEEDS} {NOPUB}"),
     Row("MoRE (rollouts)", "push_t_rollouts3", "edited",
         f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS} {NOPUB}", "88.0 / 98.0 | 88.0 / 98.0"),
     Row("CPL (alpha 0.1, BC 25: the defaults)", "push_t_compare_cpl", "compare:cpl",

@@ -3,7 +3,7 @@
 # results/records/NAME.json; `more sweep sweeps/push_t.yaml --dry-run` prints each cell's serial command.
 # The MoRE row of the comparison is the push_t_demos run (same seeds), so the compare cells run only baselines.
 # Filtered retrains use 12000 steps: the base recipe's 24000 steps x 128 over 300 demos is 12000 over 150.
-# edit.gamma=0.005 is the paper's setting (the spec's default is 0.02).
+# edit.gamma=0.005 is the paper's setting (the spec's 0.02 is more tune's choice: results/records/tune_push_t.json).
 description: Push-T rows of docs/results.md
 cells:
   - kind: apply
@@ -35,6 +35,10 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_anchor1
     overrides: [edit.anchor=1.0, *seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_anchor3
+    overrides: [edit.anchor=3.0, *seeds, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl
