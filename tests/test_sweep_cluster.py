@@ -29,7 +29,8 @@ def _free_port() -> int:
 def ray_head(tmp_path, monkeypatch):
     """A Ray head node of 2 CPUs in its own process group (`ray start --head --block`), stopped at the end. Ray
     authenticates clients with a token by default: the head and this process (the client) share one, through
-    RAY_AUTH_TOKEN, as every node and client of a user's cluster would."""
+    RAY_AUTH_TOKEN (set for the rest of the test: the sweep's process inherits it), as every node and client of a
+    user's cluster would."""
     ray = pytest.importorskip("ray")
     if ray.is_initialized():
         ray.shutdown()  # this process must reach the cluster through --address, not a session left by another test
@@ -75,8 +76,11 @@ def test_a_sweep_on_an_existing_cluster_records_the_serial_numbers(ray_head, tin
         {"kind": "apply", "spec": str(Path(ROOT) / "specs/push_t.yaml"), "record": "on_cluster", "overrides": common}])
     rec = tmp_path / "rec"
     address, temp = ray_head
-    code, out = _cli("sweep", f, "--address", address, "--records", rec, "--logs", tmp_path / "logs")
-    assert code == 0, out
+    # from a fresh process, as a user's shell would run it (Ray's client reads its token once per process)
+    r = subprocess.run([sys.executable, "-m", "more_framework.cli", "sweep", str(f), "--address", address,
+                        "--records", str(rec), "--logs", str(tmp_path / "logs")], cwd=ROOT, capture_output=True,
+                       text=True, env={**os.environ, "MORE_PROGRESS": "0"}, timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr
     recorded = json.loads((rec / "on_cluster.json").read_text())
     # the cell ran in a worker of that cluster (its logs are in the head's folder; this process started no Ray)
     assert list(temp.glob("session_*/logs/worker-*")), "no worker of the cluster ran"
