@@ -677,7 +677,7 @@ def tune_block() -> str:
 
 #: the Push-T records that evaluated wider starts: how the competence proxy of `more tune` (the held-out retain loss
 #: of the selected checkpoint over the base's, from each edit's own held-out checks) sits beside the wider-start TCR
-PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", *(name for _, name in DIAGNOSTICS)]
+PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", *(name for _, name in DIAGNOSTICS)]
 
 
 def proxy_block() -> str:
