@@ -1,11 +1,12 @@
 """Run records: the small, committed JSON files that every published number is generated from.
 
 A record is the run's own report (``report.json`` of ``more apply``, ``compare.json`` of ``more compare``, the
-training report of ``more train``, the candidates and choice of ``more tune``, an evaluation of ``more zoo evaluate``) with the bulky parts left out (artifact
-paths), wrapped with the command that made it. The report already carries the code fingerprint taken when the
-run started (commit, clean/dirty flag, one digest per source file, the plugin packages that took part), the full
-resolved spec, the environment and the zoo digests of what it loaded, so the record is enough to check a number
-against the code that produced it. ``scripts/results_table.py`` builds every results table from these files.
+training report of ``more train``, the candidates and choice of ``more tune``, an evaluation of ``more zoo
+evaluate``) with the bulky parts left out (artifact paths), wrapped with the command that made it. The report
+already carries the code fingerprint taken when the run started (commit, clean/dirty flag, one digest per source
+file, the plugin packages that took part), the full resolved spec, the environment and the zoo digests of what it
+loaded, so the record is enough to check a number against the code that produced it. ``scripts/results_table.py``
+builds every results table from these files.
 
 Records live in ``results/records/<name>.json`` of the checkout. Writing one never replaces an existing record
 unless asked to (``overwrite=True``); the file is written to a temporary sibling and renamed into place.

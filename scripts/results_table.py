@@ -594,10 +594,6 @@ def diagnostics_block() -> str:
 TUNE_RECORDS = ["tune_push_t"]
 
 
-def _tuned_axes(rep: dict) -> dict:
-    return {axis: value for axis, value in rep["chosen"]["settings"].items()}
-
-
 def _spec_value(spec: dict, axis: str):
     """The value of ``edit.FIELD`` in a record's resolved spec; a field the spec predates has its default (the
     value the run used: fields are added with the paper's behaviour as default)."""
@@ -613,8 +609,7 @@ def _spec_value(spec: dict, axis: str):
 def settings_note(rows) -> list[str]:
     """Which rows' edit settings are the choice of a `more tune` record on the same task, backbone and base, and
     which were set by hand (a row whose record has no `edit` section, a baseline, is neither)."""
-    tunes = [(n, report(n)) for n in TUNE_RECORDS]
-    tunes = [(n, t) for n, t in tunes if t is not None]
+    tunes = [(n, t) for n, t in ((n, report(n)) for n in TUNE_RECORDS) if t is not None]
     chosen, hand = [], []
     for row in rows:
         if row.kind != "edited":
@@ -623,11 +618,9 @@ def settings_note(rows) -> list[str]:
         if rep is None or not (rep.get("spec") or {}).get("edit"):
             continue
         base = (rep.get("base") or {}).get("checkpoint")
-        match = [n for n, t in tunes if t["task"] == rep.get("task") and t["backbone"] == rep.get("backbone")
-                 and t["base"] == base]
-        name = match[0] if match else None
-        tune = dict(tunes)[name] if name else None
-        if tune is not None and all(_spec_value(rep["spec"], a) == v for a, v in _tuned_axes(tune).items()):
+        name, tune = next(((n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
+                           (rep.get("task"), rep.get("backbone"), base)), (None, None))
+        if tune is not None and all(_spec_value(rep["spec"], a) == v for a, v in tune["chosen"]["settings"].items()):
             chosen.append(f"{row.name} (`{name}`)")
         else:
             hand.append(row.name)
@@ -637,8 +630,7 @@ def settings_note(rows) -> list[str]:
     if chosen:
         out.append("- chosen on held-out editing data by `more tune`: " + "; ".join(chosen) + ".")
     if hand:
-        out.append("- set by hand: "
-                   + "; ".join(hand) + ".")
+        out.append("- set by hand: " + "; ".join(hand) + ".")
     return out
 
 

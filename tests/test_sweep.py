@@ -171,11 +171,6 @@ def ray_cluster():
     ray.shutdown()
 
 
-@pytest.fixture(scope="module")
-def tiny_ws(tiny_push_t_ws):
-    return tiny_push_t_ws
-
-
 def _numbers(report: dict) -> list:
     """What a run computed: per target the base and edited counts, per training seed the counts, the selected
     edit step and the held-out losses (everything but times)."""
@@ -188,9 +183,9 @@ def _numbers(report: dict) -> list:
     return out
 
 
-def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_failed_cell(ray_cluster, tiny_ws,
+def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_failed_cell(ray_cluster, tiny_push_t_ws,
                                                                                             tmp_path):
-    ws = tiny_ws
+    ws = tiny_push_t_ws
     common = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, f"output_dir={tmp_path / 'runs'}/{{name}}"]
     f = _sweep_file(tmp_path / "tiny.yaml", [
         {"kind": "apply", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_g{edit.gamma}",
