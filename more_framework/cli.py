@@ -514,7 +514,8 @@ def zoo_fetch(ref: str, dest: Path, zoo: str | None = typer.Option(None)):
 
 @app.command("inspect")
 def inspect_cmd(
-    directory: str = typer.Argument(..., help="a checkpoint directory (ours, LeRobot or openpi), or zoo:REF"),
+    directory: str = typer.Argument(..., help="a checkpoint directory (ours, LeRobot or openpi), zoo:REF, or a "
+                                    "LeRobotDataset root"),
     device: str = typer.Option("cuda", help="device the memory estimate is for"),
     dtype: str = typer.Option("bfloat16", help="dtype the memory estimate is for"),
     batch_size: int = typer.Option(32, help="edit batch size the activation estimate is for"),
@@ -524,13 +525,16 @@ def inspect_cmd(
     zoo: str | None = typer.Option(None, help="zoo root for zoo:REF (default ./zoo or $MORE_ZOO)"),
 ):
     """Describe a checkpoint without allocating its weights: layout, backbone, dimensions, statistics and
-    tokenizer found or needed, parameters, and the memory an edit needs on DEVICE in DTYPE."""
+    tokenizer found or needed, parameters, and the memory an edit needs on DEVICE in DTYPE. For a LeRobotDataset
+    root: its layout, features, tasks and the columns that could hold modes (from its metadata alone)."""
     from .inspect import inspect_checkpoint
 
     try:
         path = _zoo(zoo).resolve(directory).path if directory.startswith("zoo:") else Path(directory)
         if not path.is_dir():
             raise FileNotFoundError(f"{directory} is not a checkpoint directory")
+        if (path / "meta" / "info.json").is_file():
+            return _inspect_dataset(path, as_json)
         summary = inspect_checkpoint(path, device=device, dtype=dtype, batch_size=batch_size,
                                      gradient_checkpointing=gradient_checkpointing, backbone=backbone)
     except _errors() as e:
@@ -541,6 +545,19 @@ def inspect_cmd(
         console.print(summary.format(), markup=False, highlight=False)
     if not summary.loadable:
         raise typer.Exit(1)
+
+
+def _inspect_dataset(path: Path, as_json: bool) -> None:
+    from .data.lerobot_format import LeRobotFormatError, describe, format_description, open_layout
+
+    try:
+        d = describe(open_layout(path))
+    except LeRobotFormatError as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(d, indent=2))
+    else:
+        console.print(format_description(d), markup=False, highlight=False)
 
 
 def main():

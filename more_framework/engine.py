@@ -374,9 +374,15 @@ def load_editing_data(r: Resolved, spec: EditSpec, base, timing: dict | None = N
         _generate_dataset(r, spec.data)
         timing["generate_demos_s"] = time.time() - t
     data = build_editing_data(r.task, r.labeler, base, spec.data, list(spec.modes), seed=spec.seed,
-                              dataset_path=find_path(spec.data.dataset) if spec.data.source == "demos" else None)
+                              dataset_path=_dataset_path(spec.data))
     timing["editing_data_s"] = time.time() - t
     return data
+
+
+def _dataset_path(data_spec) -> Path | None:
+    """Where the editing data's dataset directory or LeRobotDataset root is (none: rollouts)."""
+    path = getattr(data_spec, "dataset", None) or getattr(data_spec, "root", None)
+    return find_path(path) if path is not None else None
 
 
 def _generate_dataset(r: Resolved, data_spec) -> None:

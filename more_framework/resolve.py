@@ -200,6 +200,23 @@ def check_against_task(spec: EditSpec, task: Task, backbone: Backbone, path: Pat
         raise SpecError(source, [f"policy.checkpoint: {p}" for p in problems])
 
 
+def check_lerobot_data(spec: EditSpec, task: Task, source: str) -> None:
+    """A LeRobotDataset as editing data, checked from its metadata before any work: the features it names exist
+    and have the task's observation and action shapes, its mode source reads, its task texts fit."""
+    from .data.lerobot_episodes import check
+    from .data.lerobot_format import LeRobotFormatError, open_layout
+
+    root = find_path(spec.data.root)
+    try:
+        layout = open_layout(root)
+    except LeRobotFormatError as e:
+        raise SpecError(source, [f"data.root: {e}"]) from None
+    shapes, action_dim = task_shapes(task, spec.eval.split)
+    problems = check(layout, spec.data, list(spec.modes), shapes, action_dim)
+    if problems:
+        raise SpecError(source, problems)
+
+
 def publish_zoo(spec: EditSpec, zoo: ZooStore) -> ZooStore:
     """The store a run publishes to: ``publish.zoo``, else the spec's zoo."""
     return zoo if spec.publish.zoo is None else type(zoo)(find_path(spec.publish.zoo))
@@ -323,6 +340,8 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     if spec.data.source == "demos" and not find_path(spec.data.dataset).is_dir() and spec.data.generate is None:
         raise SpecError(source, [f"data.dataset: {spec.data.dataset!r} does not exist; make it with "
                                  f"`more demos {task.name} --out {spec.data.dataset}`"])
+    if spec.data.source == "lerobot":
+        check_lerobot_data(spec, task, source)
     return Resolved(spec, task, backbone, extractor, labeler, method, zoo, ckpt.entry, ckpt.path, ckpt.digest,
                     registry)
 

@@ -76,12 +76,21 @@ def _split(labels: list[str], val_fraction: float, seed: int) -> tuple[list[int]
 
 def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, modes: list[str],
                        seed: int = 0, dataset_path=None) -> EditingData:
-    """Collect (or read), label, filter, split and window the editing data of a spec's ``data`` section."""
+    """Collect (or read), label, filter, split and window the editing data of a spec's ``data`` section
+    (``dataset_path``: where its dataset directory or LeRobotDataset root was found)."""
+    source_summary = None
     if data_spec.source == "demos":
         episodes, meta = load_episodes(dataset_path)
         if meta.get("task") not in (None, task.name):
             raise ValueError(f"dataset {dataset_path} is for task {meta.get('task')!r}, not {task.name!r}")
         fingerprint = dataset_fingerprint(dataset_path)
+        per_mode = data_spec.per_mode
+    elif data_spec.source == "lerobot":
+        from .lerobot_episodes import lerobot_fingerprint, load_lerobot_episodes
+
+        root = dataset_path or data_spec.root
+        episodes, source_summary = load_lerobot_episodes(data_spec, modes, root=root)
+        fingerprint = lerobot_fingerprint(root)
         per_mode = data_spec.per_mode
     else:
         seeds = list(range(data_spec.seed_start, data_spec.seed_start + data_spec.count))
@@ -119,6 +128,8 @@ def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, 
         "train_windows": len(train_w),
         "val_windows": len(val_w),
     }
+    if source_summary is not None:
+        summary["dataset"] = source_summary
     if getattr(labeler, "report", None):
         summary["labeler"] = labeler.report
     return EditingData(episodes, labels, list(modes), train_eps, val_eps, train_w, val_w, summary, fingerprint)

@@ -12,11 +12,12 @@ import numpy as np
 import torch
 
 from .episodes import Episode
+from .lazy import LazyFrames, WindowFrames, take
 
 
 @dataclass
 class Windows:
-    obs: dict[str, torch.Tensor]      # key -> (N, n_obs, ...)
+    obs: dict[str, torch.Tensor]      # key -> (N, n_obs, ...); lazily decoded camera streams are WindowFrames
     action: torch.Tensor              # (N, horizon, A)
     episode: torch.Tensor             # (N,) index of the source episode
     step: torch.Tensor                # (N,) time index t of the window
@@ -32,7 +33,7 @@ class Windows:
 
     def subset(self, mask) -> Windows:
         m = torch.as_tensor(mask)
-        return Windows({k: v[m] for k, v in self.obs.items()}, self.action[m], self.episode[m],
+        return Windows({k: take(v, m) for k, v in self.obs.items()}, self.action[m], self.episode[m],
                        self.step[m], self.mode[m])
 
 
@@ -47,15 +48,26 @@ def make_windows(episodes: list[Episode], n_obs_steps: int, horizon: int,
         obs_idx = np.clip(t[:, None] + np.arange(-n_obs_steps + 1, 1)[None], 0, T - 1)
         act_idx = np.clip(t[:, None] + np.arange(-n_obs_steps + 1, -n_obs_steps + 1 + horizon)[None], 0, T - 1)
         for k in obs_keys:
-            obs[k].append(e.observations[k][obs_idx])
+            v = e.observations[k]
+            obs[k].append((v, obs_idx) if isinstance(v, LazyFrames) else v[obs_idx])
         act.append(e.actions[act_idx])
         ep_idx.append(np.full(T, i))
         steps.append(t)
         mode_idx.append(np.full(T, -1 if modes is None or modes[i] is None else modes[i]))
     return Windows(
-        obs={k: torch.from_numpy(np.concatenate(v)) for k, v in obs.items()},
+        obs={k: _stack(v) for k, v in obs.items()},
         action=torch.from_numpy(np.concatenate(act)).float(),
         episode=torch.from_numpy(np.concatenate(ep_idx)).long(),
         step=torch.from_numpy(np.concatenate(steps)).long(),
         mode=torch.from_numpy(np.concatenate(mode_idx)).long(),
     )
+
+
+def _stack(parts: list) -> torch.Tensor | WindowFrames:
+    """Concatenate the windows of every episode; a lazily decoded stream stays lazy (frames are decoded when a
+    batch is read)."""
+    if parts and isinstance(parts[0], tuple):
+        return WindowFrames([f for f, _ in parts], np.concatenate([np.full(len(i), e) for e, (_, i) in
+                                                                   enumerate(parts)]),
+                            np.concatenate([i for _, i in parts]))
+    return torch.from_numpy(np.concatenate(parts))

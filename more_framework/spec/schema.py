@@ -16,7 +16,7 @@ from functools import lru_cache
 from itertools import combinations
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_serializer, model_validator
 
 
 class _Strict(BaseModel):
@@ -134,6 +134,59 @@ class RolloutData(_Strict):
     count: int = Field(default=100, ge=2)
     seed_start: int = Field(default=200_000, ge=0, description="reset seeds, disjoint from evaluation's")
     split: str = "eval"
+    only_successful: bool = True
+    val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share of episodes (per mode)")
+
+
+class LeRobotModes(_Strict):
+    """Where a LeRobotDataset's episodes get their modes (the annotation labeler reads them): one of ``column``
+    and ``mapping``."""
+
+    column: str | None = Field(default=None, min_length=1, description="an episode-level column of the episode "
+                               "metadata, or a per-frame feature that is constant over each episode")
+    values: dict[str, str] | None = Field(default=None, description="the column's values (as text: '0', '1', "
+                                          "'left') -> mode; none: the values are mode names")
+    mapping: str | None = Field(default=None, min_length=1, description="a JSON file {episode_index: mode} (a "
+                                "relative path is looked for in the working directory, then in the dataset root)")
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.column is None) == (self.mapping is None):
+            raise ValueError("give exactly one of column and mapping")
+        if self.values is not None and self.column is None:
+            raise ValueError("values maps a column's values; it needs column")
+        return self
+
+
+class LeRobotSource(_Strict):
+    """A local LeRobotDataset (v2.x or v3.0 layout) as episodes: features mapped by name, camera frames decoded
+    when a batch reads them (:mod:`more_framework.data.lerobot_episodes`). Training data of ``more train``."""
+
+    source: Literal["lerobot"]
+    root: str = Field(min_length=1, description="the dataset's root directory (it holds meta/info.json)")
+    features: dict[str, str] | None = Field(
+        default=None, description="observation key of the policy -> LeRobot feature (e.g. {state: "
+        "observation.state, image: observation.images.front}); none: every observation.* feature, prefix cut")
+    action: str = Field(default="action", min_length=1, description="the feature holding the actions")
+    states: str | None = Field(default=None, description="a feature of privileged states for geometry labelers "
+                               "(e.g. observation.environment_state); none: no states")
+    instruction: str | None = Field(default="instruction", description="observation key the frame's task text "
+                                    "goes to (UTF-8, at most 128 bytes); null: left out")
+    tasks: dict[str, str] = Field(default_factory=dict, description="task text -> the instruction to use instead "
+                                  "(shorter, or reworded)")
+    success: str | None = Field(default=None, description="a per-frame boolean feature (an episode succeeded if "
+                                "any frame says so); none: every recorded episode counts as successful")
+    modes: LeRobotModes | None = Field(default=None, description="the episodes' modes; none: the labeler decides "
+                                       "from the episodes alone")
+    episodes: list[Annotated[int, Field(ge=0)]] | None = Field(default=None, min_length=2,
+                                                               description="episode indices to use; all if omitted")
+
+
+class LeRobotData(LeRobotSource):
+    """Editing data from a local LeRobotDataset (:class:`LeRobotSource`), labeled, filtered and split."""
+
+    per_mode: dict[str, Annotated[int, Field(ge=1)]] | None = Field(
+        default=None, description="use the first N episodes of each mode (after labeling); all if omitted")
     only_successful: bool = True
     val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share of episodes (per mode)")
 
@@ -257,7 +310,7 @@ class EditSpec(_Strict):
     labeler: PluginRef
     method: PluginRef = Field(default_factory=lambda: PluginRef(name=DEFAULT_METHOD),
                               description="edit method plugin and its options; MoRE by default")
-    data: DemoData | RolloutData = Field(discriminator="source")
+    data: DemoData | RolloutData | LeRobotData = Field(discriminator="source")
     targets: list[list[str] | str] | TargetCombos = Field(
         description="desired sets S: [[left], [right]], shorthand [left, right], or {size: k}")
     # the installed methods' sections (MoRE: classifier, edit) come here: see edit_spec_model
@@ -287,10 +340,15 @@ class EditSpec(_Strict):
     @classmethod
     def _per_mode_known(cls, v, info):
         modes = info.data.get("modes") or []
-        if isinstance(v, DemoData) and v.per_mode and modes:
+        if isinstance(v, (DemoData, LeRobotData)) and v.per_mode and modes:
             bad = [m for m in v.per_mode if m not in modes]
             if bad:
                 raise ValueError(f"per_mode names {bad}, which are not among modes {modes}")
+        lr_modes = v.modes if isinstance(v, LeRobotData) else None
+        if lr_modes is not None and lr_modes.values and modes:
+            bad = sorted({m for m in lr_modes.values.values() if m not in modes})
+            if bad:
+                raise ValueError(f"modes.values maps to {bad}, which are not among modes {modes}")
         return v
 
     @field_validator("targets")

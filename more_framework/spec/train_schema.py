@@ -7,7 +7,7 @@ from typing import Any
 from pydantic import Field, field_serializer, field_validator
 
 from ..training.recipe import TrainingOverrides
-from .schema import EvalSection, PluginRef, _Strict, check_entry_name
+from .schema import EvalSection, LeRobotSource, PluginRef, _Strict, check_entry_name
 
 
 class BackboneSection(_Strict):
@@ -33,7 +33,8 @@ class TrainSpec(_Strict):
     zoo: str = "zoo"
     task: PluginRef
     backbone: BackboneSection
-    dataset: str = Field(min_length=1)
+    dataset: str | LeRobotSource = Field(description="a dataset directory of ours (more demos), or a LeRobotDataset: "
+                                         "{source: lerobot, root: ..., features: ...}")
     labeler: PluginRef = Field(default_factory=lambda: PluginRef(name="annotation"))
     keep_modes: list[str] | None = Field(
         default=None, description="train only on episodes of these modes (the filtered-retrain reference)")

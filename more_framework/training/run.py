@@ -84,10 +84,29 @@ def training_recipe(spec: TrainSpec, backbone: Backbone, source: str = "<spec>")
 def load_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str) -> TrainingData:
     """Load the dataset, label its episodes and keep those the spec asks for (successful ones, of
     ``keep_modes``); an absent dataset or an empty selection is a SpecError."""
+    if not isinstance(spec.dataset, str):
+        return _lerobot_training_data(spec, task, labeler, source)
     dataset = find_path(spec.dataset)
     if not dataset.is_dir():
         raise SpecError(source, [f"dataset: {spec.dataset!r} does not exist; make it with `more demos {task.name}`"])
     episodes, _ = load_episodes(dataset)
+    return _select_training_data(spec, task, labeler, source, dataset, episodes, dataset_fingerprint(dataset))
+
+
+def _lerobot_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str) -> TrainingData:
+    from ..data.lerobot_episodes import lerobot_fingerprint, load_lerobot_episodes
+    from ..data.lerobot_format import LeRobotFormatError
+
+    root = find_path(spec.dataset.root)
+    try:
+        episodes, _ = load_lerobot_episodes(spec.dataset, list(task.modes), root=root)
+    except (LeRobotFormatError, ValueError) as e:
+        raise SpecError(source, [f"dataset: {e}"]) from None
+    return _select_training_data(spec, task, labeler, source, root, episodes, lerobot_fingerprint(root))
+
+
+def _select_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str, dataset: Path,
+                          episodes: list[Episode], fingerprint: str) -> TrainingData:
     labels = labeler.label(episodes, task)
     keep = [i for i, (e, m) in enumerate(zip(episodes, labels))
             if (e.success or not spec.only_successful) and (not spec.keep_modes or m in spec.keep_modes)]
@@ -95,7 +114,7 @@ def load_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: st
         raise SpecError(source, ["no episode is left after filtering (keep_modes / only_successful)"])
     kept_labels = [labels[i] for i in keep]
     counts = {m: kept_labels.count(m) for m in task.modes}
-    return TrainingData(dataset, [episodes[i] for i in keep], keep, counts, dataset_fingerprint(dataset))
+    return TrainingData(dataset, [episodes[i] for i in keep], keep, counts, fingerprint)
 
 
 def build_policy(spec: TrainSpec, backbone: Backbone, data: TrainingData) -> tuple[Policy, Windows]:
@@ -141,8 +160,8 @@ def evaluate(spec: TrainSpec, task: Task, policy: Policy, out: Path) -> dict:
 
 
 def _data_section(spec: TrainSpec, data: TrainingData) -> dict:
-    return {"dataset": str(spec.dataset), "fingerprint": data.fingerprint, "episodes": data.counts,
-            "keep_modes": spec.keep_modes}
+    dataset = spec.dataset if isinstance(spec.dataset, str) else spec.dataset.model_dump()
+    return {"dataset": dataset, "fingerprint": data.fingerprint, "episodes": data.counts, "keep_modes": spec.keep_modes}
 
 
 def publish(spec: TrainSpec, task: Task, backbone: Backbone, policy: Policy, resolved: ResolvedRecipe,
