@@ -19,7 +19,7 @@ class DPActionReconstruction(FeatureExtractor):
     """(condition c_t, predicted clean action chunk x0-hat) at a uniformly drawn diffusion step."""
 
     name = "dp_action_reconstruction"
-    supported_backbones = ("diffusion_policy",)
+    supported_backbones = ("diffusion_policy", "lerobot_diffusion")
 
     def features(self, policy: DiffusionPolicy, batch: dict, generator: torch.Generator | None = None,
                  timesteps: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:

@@ -38,21 +38,24 @@ class Conv1dBlock(nn.Module):
 class ConditionalResidualBlock1D(nn.Module):
     """Two conv blocks; the condition predicts a per-channel FiLM scale and bias applied after the first."""
 
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8):
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8,
+                 film_scale: bool = True):
         super().__init__()
         self.blocks = nn.ModuleList([
             Conv1dBlock(c_in, c_out, kernel_size, n_groups),
             Conv1dBlock(c_out, c_out, kernel_size, n_groups),
         ])
-        self.out_channels = c_out
-        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
+        self.out_channels, self.film_scale = c_out, film_scale
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, (2 if film_scale else 1) * c_out))
         self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         out = self.blocks[0](x)
         film = self.cond_encoder(cond).unsqueeze(-1)
-        scale, bias = film[:, : self.out_channels], film[:, self.out_channels:]
-        out = scale * out + bias
+        if self.film_scale:
+            out = film[:, : self.out_channels] * out + film[:, self.out_channels:]
+        else:  # FiLM as a bias only (LeRobot's use_film_scale_modulation=False)
+            out = out + film
         out = self.blocks[1](out)
         return out + self.residual_conv(x)
 
@@ -61,7 +64,8 @@ class ConditionalUnet1D(nn.Module):
     """Noise-prediction network ``eps(x_t, t, obs_cond)`` over action sequences ``(B, T, action_dim)``."""
 
     def __init__(self, input_dim: int, global_cond_dim: int, diffusion_step_embed_dim: int = 128,
-                 down_dims: tuple[int, ...] = (64, 128, 256), kernel_size: int = 5, n_groups: int = 8):
+                 down_dims: tuple[int, ...] = (64, 128, 256), kernel_size: int = 5, n_groups: int = 8,
+                 film_scale: bool = True, final_groups: int | None = None):
         super().__init__()
         all_dims = [input_dim, *down_dims]
         dsed = diffusion_step_embed_dim
@@ -73,7 +77,7 @@ class ConditionalUnet1D(nn.Module):
         mid = all_dims[-1]
 
         def res(ci, co):
-            return ConditionalResidualBlock1D(ci, co, cond_dim, kernel_size, n_groups)
+            return ConditionalResidualBlock1D(ci, co, cond_dim, kernel_size, n_groups, film_scale)
 
         self.mid_modules = nn.ModuleList([res(mid, mid), res(mid, mid)])
         self.down_modules = nn.ModuleList()
@@ -90,7 +94,8 @@ class ConditionalUnet1D(nn.Module):
                 res(co * 2, ci), res(ci, ci), nn.ConvTranspose1d(ci, ci, 4, stride=2, padding=1),
             ]))
         start = down_dims[0]
-        self.final_conv = nn.Sequential(Conv1dBlock(start, start, kernel_size, n_groups), nn.Conv1d(start, input_dim, 1))
+        groups = n_groups if final_groups is None else final_groups  # LeRobot's final block always has 8 groups
+        self.final_conv = nn.Sequential(Conv1dBlock(start, start, kernel_size, groups), nn.Conv1d(start, input_dim, 1))
 
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
         """``eps`` in the weights' dtype (inputs are cast to it; float32 weights leave them as they are)."""
