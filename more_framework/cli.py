@@ -85,14 +85,36 @@ def apply(
         s = load_spec(path, overrides)
         _check_record(record, overwrite_record)
         result = run_spec(s, source=str(path))
-        _write_record(result.report.to_dict(), "apply", record, overwrite_record)
+        offline = getattr(result.report, "kind", None) == "offline"
+        _write_record(result.report.to_dict(), "offline" if offline else "apply", record, overwrite_record)
     except _errors() as e:
         _fail(e)
-    _print_summary(result.report)
+    if offline:
+        _print_offline_summary(result.report)
+    else:
+        _print_summary(result.report)
     console.print(f"report (markdown): {result.report_md}")
     console.print(f"report (json):     {result.report_json}")
     print(f"REPORT_MD={result.report_md}")
     print(f"REPORT_JSON={result.report_json}")
+
+
+def _print_offline_summary(report) -> None:
+    """An offline run's open-loop estimates per target (first training seed), said to be open-loop."""
+    t = Table(title=f"{report.name}: OPEN-LOOP estimates on the held-out editing episodes (no rollout was run)")
+    for c in ("target S", "view", "undesired windows in S: base -> edited", "desired kept", "retain loss", "zoo entry"):
+        t.add_column(c)
+    for row in report.targets:
+        for s in row.per_seed[:1]:
+            sc = s["scores"]
+            view = sc["views"][0]
+            b, e = sc[view]["base"], sc[view]["edited"]
+            rate = lambda x: f"{x['rate']:.1f} %" if x.get("n") else "-"  # noqa: E731
+            ratio = sc["retain"].get("ratio")
+            t.add_row(row.label, view, f"{rate(b['redirected_windows'])} -> {rate(e['redirected_windows'])}",
+                      rate(e["kept_windows"]), "-" if ratio is None else f"x{ratio:.3f}", row.zoo_entry or "-")
+    console.print(t)
+    console.print(report.note, highlight=False)
 
 
 def _print_summary(report) -> None:
@@ -386,7 +408,12 @@ def spec_validate(
         s = load_spec(Path(spec), list(overrides or []) + (["overwrite=true"] if overwrite else []))
         r = resolve_spec(s, source=spec)
         check_outputs(s, source=spec)
-        loaded = load_policies(r, s, spec) if contract else None
+        if contract and s.eval.mode == "offline":  # checked on recorded windows: a data-only task has no resets
+            from .engine_offline import load_offline
+
+            loaded = load_offline(r, s, spec)[0]
+        else:
+            loaded = load_policies(r, s, spec) if contract else None
     except _errors() as e:
         _fail(e)
     if loaded is not None:

@@ -201,24 +201,25 @@ class LoadedPolicies:
     warnings: list[str]
 
 
-def load_policies(r: Resolved, spec: EditSpec, source: str = "<spec>", contract: bool = True) -> LoadedPolicies:
-    """Load the base policy, move it to ``runtime.device``, check the plugin contract on a tiny batch of real resets
-    (before the expensive steps), then make the policy the methods edit (:func:`more_framework.runtime.prepare_policy`)
-    and, when that is not the base itself, check it too. No random draw here touches the run's global random
-    state."""
-    base = r.load_base()
+def load_policies(r: Resolved, spec: EditSpec, source: str = "<spec>", contract: bool = True, base=None,
+                  batch: dict | None = None) -> LoadedPolicies:
+    """Load the base policy (unless given as ``base``), move it to ``runtime.device``, check the plugin contract on a
+    tiny batch of real resets (or ``batch``: recorded windows, for a task without a simulator) before the expensive
+    steps, then make the policy the methods edit (:func:`more_framework.runtime.prepare_policy`) and, when that is
+    not the base itself, check it too. No random draw here touches the run's global random state."""
+    base = r.load_base() if base is None else base
     device = resolve_device(spec.runtime.device)
     if device.type != "cpu":
         base = base.to(device)
     report = None
     if contract:
         with torch.random.fork_rng(devices=[]):
-            report = check_contract(r.task, r.backbone, r.extractor, base, split=spec.eval.split)
+            report = check_contract(r.task, r.backbone, r.extractor, base, split=spec.eval.split, batch=batch)
     runtime_base = prepare_policy(base, spec.runtime, seed=spec.seed, source=source)
     warnings: list[str] = []
     if runtime_base is not base:
         with torch.random.fork_rng(devices=[]):
-            warnings = check_runtime_policy(r.task, r.extractor, runtime_base, split=spec.eval.split)
+            warnings = check_runtime_policy(r.task, r.extractor, runtime_base, split=spec.eval.split, batch=batch)
         for w in warnings:
             console.print(f"[yellow]warning:[/yellow] runtime: {w}", highlight=False)
     try:
@@ -560,7 +561,12 @@ def summarise(rows: list[TargetRow]) -> Summary:
 def run_spec(spec: EditSpec, source: str = "<spec>", resolved: Resolved | None = None) -> RunResult:
     """``more apply``: the spec's method (MoRE unless ``method.name`` says otherwise) on every target. A failure
     after the output directory is claimed still writes the report of the work done (``failed``), then
-    re-raises; the directory's lock is released either way."""
+    re-raises; the directory's lock is released either way. With ``eval.mode: offline`` the evaluation is the
+    open-loop one of :mod:`more_framework.engine_offline` (no simulator)."""
+    if spec.eval.mode == "offline":
+        from .engine_offline import run_offline
+
+        return run_offline(spec, source, resolved)
     t_start = time.time()
     p = prepare(spec, source, resolved)
     done: list = []

@@ -170,6 +170,59 @@ def _check_splits(spec: EditSpec, task: Task, source: str) -> None:
         raise SpecError(source, bad)
 
 
+def simulated(task: Task) -> bool:
+    """Whether the task has an environment to roll out in (a data-only task, such as ``recorded``, says False)."""
+    return bool(getattr(task, "simulated", True))
+
+
+def evaluation_problems(spec: EditSpec, task: Task) -> list[str]:
+    """What a spec asks of a task's simulator that it has not, and closed-loop settings in an offline run."""
+    problems = []
+    if not simulated(task):
+        if spec.eval.mode != "offline":
+            problems.append(f"eval.mode: task {task.name!r} has no simulator (a data-only task); set eval.mode: "
+                            "offline for the open-loop evaluation on the held-out editing episodes")
+        if spec.data.source == "rollouts":
+            problems.append(f"data.source: task {task.name!r} has no simulator to roll out in; edit from recorded "
+                            "data (source demos or lerobot)")
+        if getattr(spec.data, "generate", None) is not None:
+            problems.append(f"data.generate: task {task.name!r} has no scripted expert to make demonstrations; "
+                            "remove data.generate")
+    if spec.eval.mode == "offline":
+        if spec.eval.robustness is not None:
+            problems.append("eval.robustness: wider starts are rolled out in closed loop; remove it with "
+                            "eval.mode: offline")
+        if spec.eval.ray is not None:
+            problems.append("eval.ray: distributed rollouts are closed loop; remove it with eval.mode: offline")
+    return problems
+
+
+def observation_shapes(spec: EditSpec, task: Task) -> tuple[dict[str, tuple], int]:
+    """The per-frame observation shapes and action size the policy will be given: the environment's for a simulated
+    task, else the recorded data's (:func:`recorded_shapes`)."""
+    return task_shapes(task, spec.eval.split) if simulated(task) else recorded_shapes(spec)
+
+
+def recorded_shapes(spec: EditSpec) -> tuple[dict[str, tuple], int]:
+    """Observation shapes and action size of the editing data itself (a data-only task has no spaces to read)."""
+    if spec.data.source == "lerobot":
+        from .data.lerobot_episodes import feature_map
+        from .data.lerobot_format import open_layout
+        from .data.text import INSTRUCTION_BYTES
+
+        layout = open_layout(find_path(spec.data.root))
+        shapes = {k: layout.feature_shape(f) for k, f in feature_map(layout, spec.data).items() if f in layout.features}
+        if spec.data.instruction:
+            shapes[spec.data.instruction] = (INSTRUCTION_BYTES,)
+        return shapes, int(np.prod(layout.feature_shape(spec.data.action))) if spec.data.action in layout.features \
+            else 0
+    from .data.episodes import load_episodes
+
+    episodes, _ = load_episodes(find_path(spec.data.dataset))
+    first = episodes[0]
+    return {k: tuple(np.shape(v)[1:]) for k, v in first.observations.items()}, int(first.actions.shape[-1])
+
+
 def task_shapes(task: Task, split: str = "eval") -> tuple[dict[str, tuple], int]:
     """The per-frame shape of every observation of the task and its action size, from the environment's spaces
     (one reset when its observation space is not a dict of shaped spaces)."""
@@ -194,7 +247,7 @@ def check_against_task(spec: EditSpec, task: Task, backbone: Backbone, path: Pat
     hook = getattr(type(backbone), "check_against_task", None)
     if hook is None or hook is Backbone.check_against_task:
         return
-    shapes, action_dim = task_shapes(task, spec.eval.split)
+    shapes, action_dim = observation_shapes(spec, task)
     problems = list(backbone.check_against_task(path, shapes, action_dim) or [])
     if problems:
         raise SpecError(source, [f"policy.checkpoint: {p}" for p in problems])
@@ -211,7 +264,7 @@ def check_lerobot_data(spec: EditSpec, task: Task, source: str) -> None:
         layout = open_layout(root)
     except LeRobotFormatError as e:
         raise SpecError(source, [f"data.root: {e}"]) from None
-    shapes, action_dim = task_shapes(task, spec.eval.split)
+    shapes, action_dim = observation_shapes(spec, task) if simulated(task) else (None, None)
     problems = check(layout, spec.data, list(spec.modes), shapes, action_dim)
     if problems:
         raise SpecError(source, problems)
@@ -326,7 +379,7 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     if set(spec.modes) != set(task.modes):
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
-    problems = runtime_problems(spec.runtime, backbone)
+    problems = runtime_problems(spec.runtime, backbone) + evaluation_problems(spec, task)
     if spec.eval.ray is not None and importlib.util.find_spec("ray") is None:
         problems.append("eval.ray: distributed evaluation needs Ray, which is not installed (pip install -e "
                         "'.[ray]'); remove eval.ray for the local evaluation")

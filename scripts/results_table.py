@@ -701,6 +701,69 @@ def proxy_block() -> str:
     return "\n".join(lines + ([""] + notes if notes else []))
 
 
+#: offline (open-loop) records beside the closed-loop records of the same spec, edits and seeds (docs/evaluation.md,
+#: "How far the offline estimate tracks closed-loop success"): (offline record, closed-loop record)
+OFFLINE_PAIRS = [("push_t_offline_gamma0.005", "push_t_demos"), ("push_t_offline_anchor3", "push_t_anchor3")]
+
+
+def _in_s(side: dict) -> tuple[int, int]:
+    """Held-out windows whose sampled chunk the classifier puts in S (undesired-mode and desired-mode together)."""
+    red, kept = side["redirected_windows"], side["kept_windows"]
+    return red["k"] + kept["k"], red["n"] + kept["n"]
+
+
+def offline_block() -> str:
+    lines = ["| offline record | closed-loop record | S | training seed | closed loop: SR (95 % CI) | offline: held-out "
+             "windows whose sampled chunk is in S (95 % CI) | offline: undesired-mode windows put in S | offline: "
+             "retain loss vs base | code (offline / closed loop) |", "|---|---|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    pairs = []
+    for off_name, cl_name in OFFLINE_PAIRS:
+        off, cl = report(off_name), report(cl_name)
+        if off is None or cl is None:
+            lines.append(f"| `{off_name}` | `{cl_name}` | not run | | | | | | "
+                         f"{'no record' if off is None else code_cell(off, notes, off_name)} |")
+            continue
+        r = run_report(cl)
+        codes = f"{code_cell(off, notes, off_name)} / {code_cell(cl, notes, cl_name)}"
+        closed = {tuple(t.target): t for t in r.targets}
+        for t in off["targets"]:
+            row = closed.get(tuple(t["target"]))
+            if row is None:
+                continue
+            seeds = {ps.training_seed: ps for ps in row.edited.per_seed}
+            first = t["per_seed"][0]["scores"]
+            view = "sampled" if "sampled" in first["views"] else "features"
+            k, n = _in_s(first[view]["base"])
+            b = row.base
+            lines.append(f"| `{off_name}` | `{cl_name}` | {t['label']} | base | {rate(b.completed_in_target, b.n)} | "
+                         f"{rate(k, n)} | {rate(first[view]['base']['redirected_windows']['k'], first[view]['base']['redirected_windows']['n'])} | "
+                         f"x1 | {codes} |")
+            pairs.append((b.completed_in_target / b.n, k / n))
+            for s in t["per_seed"]:
+                ps = seeds.get(s["training_seed"])
+                if ps is None:
+                    continue
+                sc = s["scores"]
+                k, n = _in_s(sc[view]["edited"])
+                red = sc[view]["edited"]["redirected_windows"]
+                rt = sc["retain"]
+                lines.append(f"| `{off_name}` | `{cl_name}` | {t['label']} | {s['training_seed']} | "
+                             f"{rate(ps.completed_in_target, ps.n)} | {rate(k, n)} | {rate(red['k'], red['n'])} | "
+                             f"x{rt['ratio']:.3f} ({rt['ratio_ci95'][0]:.3f}-{rt['ratio_ci95'][1]:.3f}) | {codes} |")
+                pairs.append((ps.completed_in_target / ps.n, k / n))
+    if len(pairs) >= 3:
+        import numpy as np
+
+        sr, est = np.array(pairs).T
+        corr = float(np.corrcoef(sr, est)[0, 1]) if sr.std() > 0 and est.std() > 0 else float("nan")
+        lines += ["", f"Over these {len(pairs)} policies the closed-loop SR and the offline share correlate with "
+                  f"r = {corr:.2f}; the offline share differs from the SR by {100 * np.abs(sr - est).mean():.1f} "
+                  f"points on average (largest {100 * np.abs(sr - est).max():.1f})."]
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
 def documents() -> dict[Path, list[tuple[str, str, str]]]:
     """Every generated block: document -> [(marker, heading written before a new block, content)]."""
     results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
@@ -713,7 +776,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
             ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
                                           ("proxy", "", proxy_block())],
-            ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())]}
+            ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
+            ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())]}
 
 
 def rendered() -> dict[Path, str]:

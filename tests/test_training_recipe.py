@@ -27,14 +27,19 @@ def _cli(*args: str) -> tuple[int, str]:
     return r.exit_code, r.stdout + r.stderr
 
 
+#: fields the schema gained later whose default is what every run did before them
+LATER_DEFAULTS = {"mode": "closed_loop"}  # eval.mode
+
+
 def _without_later_fields(dumped: dict, recorded: dict) -> dict:
     """``dumped`` without the fields the schema gained after ``recorded`` was written and that are unset (None) in
-    it: an optional section added later (``eval.robustness``, ``eval.ray``) changes nothing a checkpoint was trained
-    with. Every other field must be there and equal."""
+    it, or at the default that does what runs did before (``LATER_DEFAULTS``): an optional section added later
+    (``eval.robustness``, ``eval.ray``) changes nothing a checkpoint was trained with. Every other field must be
+    there and equal."""
     out = {}
     for k, v in dumped.items():
         if k not in recorded:
-            if v is None:
+            if v is None or (k in LATER_DEFAULTS and v == LATER_DEFAULTS[k]):
                 continue
         elif isinstance(v, dict) and isinstance(recorded[k], dict):
             v = _without_later_fields(v, recorded[k])

@@ -206,16 +206,23 @@ def check_round_trip(backbone, policy, batch: dict, plugin: str, report: Contrac
     report.checks.append(f"backbone {backbone.name!r}: save/load round trip")
 
 
-def check_contract(task, backbone, extractor, policy, split: str = "eval") -> ContractReport:
-    """Every rule the engine relies on, on a tiny batch of real resets. Raises ContractError on the first
-    violation; the policy is left as it was (eval mode, no gradients kept)."""
+def windows_batch(windows, action_dim: int) -> dict:
+    """The contract's tiny batch from recorded windows (a data-only task has no resets): the first ``BATCH``."""
+    b = windows.batch(torch.arange(min(BATCH, len(windows))))
+    return {"obs": b["obs"], "action": b["action"], "mode": b["mode"], "action_dim": int(action_dim)}
+
+
+def check_contract(task, backbone, extractor, policy, split: str = "eval", batch: dict | None = None) -> ContractReport:
+    """Every rule the engine relies on, on a tiny batch of real resets (or ``batch``: recorded windows, see
+    :func:`windows_batch`). Raises ContractError on the first violation; the policy is left as it was (eval mode,
+    no gradients kept)."""
     report = ContractReport()
     plugin = f"backbone {backbone.name!r} policy"
     check_policy_attributes(policy, plugin, report)
     params = _editable(policy, plugin)
     report.checks.append(f"{plugin}: {sum(p.numel() for p in params)} editable parameters")
     check_groups(backbone, policy, plugin, report)
-    batch = task_batch(task, policy, split=split)
+    batch = batch if batch is not None else task_batch(task, policy, split=split)
     was_training = policy.training
     flags = [(p, p.requires_grad) for p in policy.parameters()]
     for p in params:  # as the edit does
@@ -234,7 +241,7 @@ def check_contract(task, backbone, extractor, policy, split: str = "eval") -> Co
     return report
 
 
-def check_runtime_policy(task, extractor, policy, split: str = "eval") -> list[str]:
+def check_runtime_policy(task, extractor, policy, split: str = "eval", batch: dict | None = None) -> list[str]:
     """The policy an edit trains under the spec's ``runtime`` (device, dtype, LoRA, trainable parts;
     :mod:`more_framework.runtime`) on the contract's tiny batch: its ``bc_loss`` must be finite and reach what the
     edit trains (a :class:`ContractError` otherwise). Returns warnings: features that no gradient carries into
@@ -243,7 +250,7 @@ def check_runtime_policy(task, extractor, policy, split: str = "eval") -> list[s
     params = list(policy.editable_parameters())
     if not params:
         raise ContractError(f"{where}: runtime.trainable selects no parameter (see docs/spec.md, 'runtime')")
-    batch = task_batch(task, policy, split=split)
+    batch = batch if batch is not None else task_batch(task, policy, split=split)
     flags = [(p, p.requires_grad) for p in policy.parameters()]
     for p in params:
         p.requires_grad_(True)

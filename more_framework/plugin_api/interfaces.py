@@ -40,6 +40,9 @@ class Task(ABC):
     #: the reset splits ``make_env`` accepts (None: not declared, so a spec's splits are checked only when the
     #: environment is made); a spec naming another split is refused when it is resolved
     splits: tuple[str, ...] | None = None
+    #: whether ``make_env`` gives an environment; a data-only task (recordings of a real robot: ``recorded``) says
+    #: False, and its runs are edited from recorded data and evaluated offline (``eval.mode: offline``)
+    simulated: bool = True
 
     @abstractmethod
     def make_env(self, split: str = "eval", render: bool = False):

@@ -214,6 +214,9 @@ class RaySection(_Strict):
 
 
 class EvalSection(_Strict):
+    mode: Literal["closed_loop", "offline"] = Field(
+        default="closed_loop", description="closed_loop: rollouts in the task's simulator; offline: open-loop "
+        "estimates on the held-out editing episodes, no simulator (a data-only task needs it)")
     seeds: int = Field(default=50, ge=1, description="held-out initial states per target")
     seed_start: int = Field(default=100_000, ge=0)
     split: str = "eval"
