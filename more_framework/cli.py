@@ -539,6 +539,24 @@ def zoo_fetch(ref: str, dest: Path, zoo: str | None = typer.Option(None)):
     console.print(f"exported {ref} to {d}")
 
 
+@zoo_app.command("export")
+def zoo_export(ref: str, dest: Path,
+               fmt: str = typer.Option(..., "--format", help="the checkpoint layout to write: lerobot (the entry's "
+                                       "backbone says which it can)"),
+               option: list[str] | None = typer.Option(None, "--option", "-o", help="KEY=VALUE for the backbone's "
+                                                       "export (diffusion_policy: state_dims=N)"),
+               zoo: str | None = typer.Option(None)):
+    """Write a verified entry into DEST as another stack's checkpoint (LeRobot's ``from_pretrained`` takes it as it
+    is); DEST must be new or empty."""
+    from .zoo.export import export_entry, parse_options
+
+    try:
+        d, files = export_entry(_zoo(zoo), ref, dest, fmt, parse_options(list(option or [])))
+    except _errors() as err:
+        _fail(err)
+    console.print(f"exported {ref} as {fmt} to {d}: {', '.join(files)}")
+
+
 @app.command("inspect")
 def inspect_cmd(
     directory: str = typer.Argument(..., help="a checkpoint directory (ours, LeRobot or openpi), zoo:REF, or a "

@@ -74,7 +74,7 @@ def run_offline(spec: EditSpec, source: str = "<spec>", resolved=None) -> RunRes
     spec_dict = spec_to_dict(spec)
     out, lock = claim_output_dir(spec, source)
     timing: dict = {}
-    report = OfflineReport(kind="offline", note=OPEN_LOOP, name=spec.name, description=spec.description, task=r.task.name, modes=list(spec.modes),
+    report = OfflineReport(kind="offline", note=OPEN_LOOP, classifier={}, prepare={}, targets=[], name=spec.name, description=spec.description, task=r.task.name, modes=list(spec.modes),
                            backbone=r.backbone.name, features=r.extractor.name, labeler=r.labeler.name,
                            method=r.method.name, method_kind=r.method.kind,
                            base=BaseRef(checkpoint=r.base_ref, digest=r.base_digest), settings=report_settings(spec),
@@ -95,7 +95,9 @@ def run_offline(spec: EditSpec, source: str = "<spec>", resolved=None) -> RunRes
                      lock, loaded.runtime_base, loaded.file_dtypes, loaded.finalize, {}, threads_before)
         ctx = MethodContext(r, p.edit_base, data, spec_dict)
         method = r.method
-        rows = {t_: OfflineTarget(target=list(t_), label=target_label(t_)) for t_ in spec.target_sets()}
+        # every field given explicitly: a report writes the fields that were set, and filling a default list later
+        # does not count as setting it
+        rows = {t_: OfflineTarget(target=list(t_), label=target_label(t_), per_seed=[]) for t_ in spec.target_sets()}
         report.targets = list(rows.values())
         latency = None
         for ts in spec.eval.training_seeds:

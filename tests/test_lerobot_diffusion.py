@@ -149,6 +149,12 @@ def test_more_edits_a_lerobot_diffusion_policy_from_a_lerobot_dataset(tmp_path):
     assert all(torch.equal(base[k], edited[k]) for k in enc)
     assert any(not torch.equal(base[k], edited[k]) for k in unet)
     assert LeRobotDiffusionBackbone().load(entry.path).config.observation_keys == KEYS
+    # `more zoo export --format lerobot`: LeRobot's files only (without our manifest, provenance and key map)
+    from more_framework.zoo.export import export_entry
+
+    dest, files = export_entry(ZooStore(tmp_path / "zoo"), entry.ref, tmp_path / "exported", "lerobot")
+    assert sorted(files) == sorted(p.name for p in src.iterdir())
+    assert (dest / "model.safetensors").read_bytes() == (entry.path / "model.safetensors").read_bytes()
 
 
 def test_a_checkpoint_that_does_not_fit_the_task_fails_before_any_work(tmp_path):

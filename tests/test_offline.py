@@ -100,8 +100,10 @@ def test_a_data_only_task_is_edited_and_evaluated_without_a_simulator(tmp_path):
     entry = ZooStore(tmp_path / "zoo").resolve(t.zoo_entry)
     assert entry.provenance["metrics"]["eval_mode"] == "offline"
     assert json.loads((entry.path / "config.json").read_text())["type"] == "diffusion"  # LeRobot's layout
-    saved = json.loads(result.report_json.read_text())
+    saved = json.loads(result.report_json.read_text())  # what a record keeps: everything above, from the file
     assert saved["kind"] == "offline" and saved["targets"][0]["zoo_entry"] == t.zoo_entry
+    assert saved["targets"][0]["per_seed"][0]["scores"] == json.loads(json.dumps(sc))
+    assert saved["classifier"]["0"]["val_accuracy"] == r.classifier["0"]["val_accuracy"] and "0" in saved["prepare"]
 
 
 def test_a_data_only_task_refuses_what_needs_a_simulator(tmp_path):
@@ -131,6 +133,7 @@ def test_more_apply_prints_and_records_an_offline_run_as_open_loop(tmp_path, mon
     assert "OPEN-LOOP estimates" in r.output and "no rollout was run" in r.output
     rec = json.loads((records / "offline_cli.json").read_text())
     assert rec["kind"] == "offline" and rec["report"]["kind"] == "offline"
+    assert rec["report"]["targets"][0]["per_seed"][0]["scores"]["views"] == ["sampled", "features"]
 
 
 def test_the_shipped_data_only_spec_runs_on_the_shipped_vla(tmp_path):

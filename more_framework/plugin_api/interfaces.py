@@ -314,6 +314,15 @@ class Backbone(ABC):
         """The backbone's training recipe (optimizer, schedule, EMA); ``more train`` starts from it."""
         return {}
 
+    #: the foreign checkpoint layouts :meth:`export` writes (``more zoo export --format``); none by default
+    export_formats: ClassVar[tuple[str, ...]] = ()
+
+    def export(self, policy: Policy, source: Path, directory: Path, fmt: str, **options) -> list[str]:
+        """Write ``policy`` (loaded from the zoo entry at ``source``) into ``directory``, an empty staging folder, as
+        a checkpoint of another stack (``fmt``, one of :attr:`export_formats`), loadable there as it is; returns
+        the file names written. ``options`` come from ``more zoo export -o KEY=VALUE``. Optional."""
+        raise NotImplementedError(f"backbone {self.name!r} exports no format")
+
     def check_against_task(self, directory: Path, obs_shapes: dict[str, tuple], action_dim: int) -> list[str]:
         """Whether the checkpoint in ``directory`` can run on a task whose observations have these per-frame shapes
         and whose actions have ``action_dim`` entries, worked out before its weights are read (cameras, state and

@@ -166,10 +166,9 @@ class CompletedTarget(ReportModel):
     zoo_entry: str | None = None
 
 
-class RunReport(ReportModel):
-    """``report.json`` of ``more apply``. A run that failed after claiming its output directory has ``failed``,
-    ``completed`` and ``published`` instead of the targets, summary and artifacts. The engine sets every field of
-    its kind of report; a reader is given what a record holds (the tables read records of every version)."""
+class RunHeader(ReportModel):
+    """What every ``more apply`` report starts with (closed-loop :class:`RunReport`, offline
+    :class:`~more_framework.report.offline.OfflineReport`): the run, its plugins, base, editing data and settings."""
 
     name: str = ""
     description: str = ""
@@ -185,6 +184,13 @@ class RunReport(ReportModel):
     editing_data: dict[str, Any] | None = None
     #: every method section of the spec (``edit``, ``classifier``, ...) and ``method`` (name, options)
     settings: dict[str, Any] | None = None
+
+
+class RunReport(RunHeader):
+    """``report.json`` of ``more apply``. A run that failed after claiming its output directory has ``failed``,
+    ``completed`` and ``published`` instead of the targets, summary and artifacts. The engine sets every field of
+    its kind of report; a reader is given what a record holds (the tables read records of every version)."""
+
     eval: EvalInfo | None = None
     targets: list[TargetRow] | None = None
     summary: Summary | None = None

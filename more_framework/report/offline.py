@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import Field
 
-from .model import BaseRef, Failure, Latency, ReportModel
+from .model import Failure, Latency, ReportModel, RunHeader
 
 OPEN_LOOP = ("Open-loop estimate: no rollout was run. The numbers are what a mode classifier, trained on the base "
              "policy's features and then frozen, says of each policy's outputs on the held-out editing episodes; they "
@@ -24,24 +24,12 @@ class OfflineTarget(ReportModel):
     zoo_entry: str | None = None
 
 
-class OfflineReport(ReportModel):
+class OfflineReport(RunHeader):
     """``report.json`` of an offline run (written with the fields set, as every report: the engine sets ``kind`` and
     ``note``)."""
 
     kind: str = "offline"
     note: str = OPEN_LOOP
-    name: str = ""
-    description: str = ""
-    task: str = ""
-    modes: list[str] = Field(default_factory=list)
-    backbone: str = ""
-    features: str | None = None
-    labeler: str | None = None
-    method: str = ""
-    method_kind: str = ""
-    base: BaseRef | None = None
-    editing_data: dict[str, Any] | None = None
-    settings: dict[str, Any] | None = None
     eval: dict[str, Any] | None = None
     #: per training seed, the evaluation classifier's held-out accuracy and the method's prepare info
     classifier: dict[str, Any] = Field(default_factory=dict)

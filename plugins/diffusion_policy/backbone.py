@@ -18,6 +18,19 @@ class DiffusionPolicyBackbone(Backbone):
     policy_class = DiffusionPolicy
     config_class = DiffusionPolicyConfig
 
+    export_formats = ("lerobot",)
+
+    def export(self, policy: DiffusionPolicy, source, directory, fmt: str, **options) -> list[str]:
+        """``lerobot``: LeRobot's ``diffusion`` checkpoint (option ``state_dims``: how many observation entries are
+        ``observation.state``; the rest become ``observation.environment_state``)."""
+        from more_plugins.lerobot_diffusion.export import export_diffusion_policy
+
+        unknown = sorted(set(options) - {"state_dims"})
+        if unknown:
+            raise ValueError(f"unknown export options {unknown}; diffusion_policy takes state_dims")
+        dims = options.get("state_dims")
+        return export_diffusion_policy(policy, directory, int(dims) if dims is not None else None)
+
     def default_training(self) -> dict:
         return {
             "steps": 20000,

@@ -95,6 +95,16 @@ class LeRobotDiffusionBackbone(Backbone):
                                                             indent=1))
         return [*written, io.OPTIONS_FILE]
 
+    export_formats = ("lerobot",)
+
+    def export(self, policy: LeRobotDiffusionPolicy, source: Path, directory: Path, fmt: str, **options) -> list[str]:
+        """``lerobot``: the entry is LeRobot's layout already; its LeRobot files, without ours."""
+        from .export import export_lerobot_diffusion
+
+        if options:
+            raise ValueError(f"unknown export options {sorted(options)}; lerobot_diffusion takes none")
+        return export_lerobot_diffusion(source, directory)
+
     def checkpoint_dtypes(self, directory: Path) -> dict[str, str]:
         return {io.our_key(k): v for k, v in super().checkpoint_dtypes(directory).items() if io.our_key(k)}
 
