@@ -297,8 +297,8 @@ def tune(
                                    "edit.FIELD=V1,V2,... (repeatable: every combination is a candidate)"),
     seeds: list[int] | None = typer.Option(None, "--seed", help="training seed to tune on (repeatable; default: "
                                            "the spec's first eval.training_seeds)"),
-    share: float = typer.Option(0.9, "--share", min=0.0, max=1.0, help="share of the grid's largest held-out "
-                                "redirect a candidate must reach to be eligible"),
+    share: float = typer.Option(0.9, "--share", min=0.0, max=1.0, help="share (0 < share <= 1) of the way from the "
+                                "base's held-out redirect to the grid's largest a candidate must reach to be eligible"),
     draws: int = typer.Option(4, "--draws", min=1, help="noise draws per held-out window when scoring"),
     record: str | None = typer.Option(None, "--record", help="also write the result to results/records/NAME.json"),
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),

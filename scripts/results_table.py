@@ -757,9 +757,13 @@ def offline_block() -> str:
 
         sr, est = np.array(pairs).T
         corr = float(np.corrcoef(sr, est)[0, 1]) if sr.std() > 0 and est.std() > 0 else float("nan")
+        diff = 100 * np.abs(sr - est)
+        tracks = corr >= 0.8 and diff.mean() <= 10  # the reading rule: both, or it does not track
         lines += ["", f"Over these {len(pairs)} policies the closed-loop SR and the offline share correlate with "
-                  f"r = {corr:.2f}; the offline share differs from the SR by {100 * np.abs(sr - est).mean():.1f} "
-                  f"points on average (largest {100 * np.abs(sr - est).max():.1f})."]
+                  f"r = {corr:.2f}; the offline share differs from the SR by {diff.mean():.1f} points on average "
+                  f"(largest {diff.max():.1f}). By the rule of this table (r >= 0.8 and a mean difference of at most "
+                  "10 points) the offline share " + ("tracks" if tracks else "does **not** track") +
+                  " closed-loop success here."]
     notes = list(dict.fromkeys(notes))
     return "\n".join(lines + ([""] + notes if notes else []))
 

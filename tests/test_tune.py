@@ -19,7 +19,8 @@ from more_framework.method.held_out import held_out_scores
 from more_framework.method.losses import target_mask
 from more_framework.method.more import cache_features
 from more_framework.spec.loader import SpecError
-from more_framework.tune.run import candidates, parse_grid
+from more_framework.sweep.schema import grid_points
+from more_framework.tune.run import parse_grid
 from more_framework.tune.select import choose, summarise_candidate
 from more_plugins.diffusion_policy.features import DPActionReconstruction
 
@@ -46,7 +47,7 @@ def test_the_rule_keeps_the_candidates_near_the_largest_redirect_and_picks_the_l
 def test_a_grid_names_edit_fields_and_lists_values():
     g = parse_grid(["edit.gamma=0.005,0.02", "edit.anchor=[0, 1.5]"])
     assert g == {"edit.gamma": [0.005, 0.02], "edit.anchor": [0, 1.5]}
-    assert candidates(g) == [{"edit.gamma": 0.005, "edit.anchor": 0}, {"edit.gamma": 0.005, "edit.anchor": 1.5},
+    assert grid_points(g) == [{"edit.gamma": 0.005, "edit.anchor": 0}, {"edit.gamma": 0.005, "edit.anchor": 1.5},
                              {"edit.gamma": 0.02, "edit.anchor": 0}, {"edit.gamma": 0.02, "edit.anchor": 1.5}]
     with pytest.raises(SpecError) as e:
         parse_grid(["classifier.lr=1e-3", "edit.gamma", "edit.tau=0.5", "edit.tau=0.7"])

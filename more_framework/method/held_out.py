@@ -29,6 +29,7 @@ def _scores(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mo
     where = next(iter(classifier.parameters())).device  # the classifier stays where it was trained
     vdes = des.batch(torch.arange(len(des))) if len(des) else None
     vund = und.batch(torch.arange(len(und))) if len(und) else None
+
     def share_in_s(batch) -> float:
         p = torch.softmax(classifier(extractor.features(policy, batch, generator=gen).float().to(where)), dim=-1)
         return float((p[:, in_target.to(where)].sum(-1) >= 0.5).float().mean())

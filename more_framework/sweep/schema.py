@@ -75,10 +75,16 @@ class SweepCell(_Strict):
 
     def grid_points(self) -> list[dict[str, Any]]:
         """Every combination of the grid's values, in the file's order (one empty point without a grid)."""
-        points: list[dict[str, Any]] = [{}]
-        for axis, values in self.grid.items():
-            points = [{**p, axis: v} for p in points for v in values]
-        return points
+        return grid_points(self.grid)
+
+
+def grid_points(grid: dict[str, list[Any]]) -> list[dict[str, Any]]:
+    """Every combination of a grid's values (``{axis: [values]}``), in the order of the axes, the last axis varying
+    fastest (one empty point for an empty grid). ``more sweep`` and ``more tune`` expand their grids with it."""
+    points: list[dict[str, Any]] = [{}]
+    for axis, values in grid.items():
+        points = [{**p, axis: v} for p in points for v in values]
+    return points
 
 
 class SweepFile(_Strict):

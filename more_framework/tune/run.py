@@ -10,7 +10,6 @@ resolved spec, the environment and the digest of the base checkpoint.
 
 from __future__ import annotations
 
-import itertools
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from ..method.more import edit_policy, fit_mode_classifier
 from ..progress import console
 from ..resolve import resolve_spec
 from ..spec.loader import SpecError, load_spec, spec_to_dict
+from ..sweep.schema import grid_points
 from ..zoo.provenance import code_fingerprint, environment_info
 from .select import SHARE, choose, summarise_candidate
 
@@ -72,12 +72,6 @@ def _number(value: Any) -> Any:
     return value
 
 
-def candidates(grid: dict[str, list[Any]]) -> list[dict[str, Any]]:
-    """Every point of the grid, in the order of the axes (the last axis varies fastest)."""
-    axes = list(grid)
-    return [dict(zip(axes, point)) for point in itertools.product(*(grid[a] for a in axes))]
-
-
 def _override(axis: str, value: Any) -> str:
     return f"{axis}={yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}"
 
@@ -89,7 +83,7 @@ def candidate_specs(path: Path, overrides: list[str], grid: dict[str, list[Any]]
     if spec.method.name != "more":
         raise SpecError(str(path), [f"method.name: {spec.method.name!r}; `more tune` chooses MoRE's edit settings "
                                     "(method.name=more)"])
-    points = candidates(grid)
+    points = grid_points(grid)
     specs = [load_spec(path, overrides + [_override(a, v) for a, v in c.items()]) for c in points]
     return spec, specs, points
 
@@ -146,6 +140,7 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
                                   f"{sc['retain_ratio']:.3f}")
         summaries = [summarise_candidate(x) for x in rows]
         choice = choose(summaries, share)
+        environment = environment_info()  # under the run's thread count, before it is restored
     finally:
         torch.set_num_threads(threads_before)
     chosen = points[choice.index]
@@ -159,7 +154,7 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
                    "overrides": [_override(a, v) for a, v in chosen.items()]},
         "classifier": classifiers, "editing_data": data.summary,
         "timing": {"total_s": time.time() - t_start},
-        "code": code, "environment": environment_info(), "started": started, "loaded": loaded_checkpoints(r),
+        "code": code, "environment": environment, "started": started, "loaded": loaded_checkpoints(r),
         "spec": spec_to_dict(spec),
     }
 
