@@ -492,15 +492,22 @@ def _prepare_seed(method: EditMethod, ctx: MethodContext, seed: int) -> dict:
     return {**info, "wall_s": time.time() - t}
 
 
+def apply_method(p: Prepared, method: EditMethod, ctx: MethodContext, target: tuple[str, ...], seed: int):
+    """The method's output for ``target``, its policy finalized when the runtime changed the network (adapters
+    merged, the checkpoint's dtypes): the base's network again."""
+    out = method.apply(ctx, target, seed)
+    if p.finalize and method.kind == "edited":
+        if out.policy is ctx.base:  # finalizing works in place: never on the runtime base the next targets edit
+            out.policy = copy.deepcopy(out.policy)
+        out.policy = finalize_policy(out.policy, p.base, p.file_dtypes)
+    return out
+
+
 def _edit_and_evaluate(p: Prepared, method: EditMethod, ctx: MethodContext, target: tuple[str, ...], seed: int):
     """The method's policy for ``target`` and its closed-loop evaluation on the held-out seeds: the method's
     output, the episodes, their modes, the rates (with the method's info) and the evaluation's wall time."""
     r, spec = p.resolved, p.resolved.spec
-    out = method.apply(ctx, target, seed)
-    if p.finalize and method.kind == "edited":  # the base's network again: adapters merged, the checkpoint's dtypes
-        if out.policy is ctx.base:  # finalizing works in place: never on the runtime base the next targets edit
-            out.policy = copy.deepcopy(out.policy)
-        out.policy = finalize_policy(out.policy, p.base, p.file_dtypes)
+    out = apply_method(p, method, ctx, target, seed)
     t = time.time()
     eps = rollout_policy(r.task, out.policy, p.seeds, split=spec.eval.split, sample_seed=seed,
                          description=f"eval: {method.name} -> {target_label(target)} (seed {seed})",

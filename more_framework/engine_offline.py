@@ -10,7 +10,6 @@ recorded windows instead of environment resets.
 
 from __future__ import annotations
 
-import copy
 import json
 import time
 
@@ -21,6 +20,7 @@ from .engine import (
     RunResult,
     _latency,
     _prepare_seed,
+    apply_method,
     claim_output_dir,
     console,
     load_editing_data,
@@ -37,7 +37,6 @@ from .plugin_api.interfaces import MethodContext
 from .report.model import BaseRef, Failure, Latency
 from .report.offline import OPEN_LOOP, OfflineReport, OfflineTarget, write_offline
 from .resolve import resolve_spec
-from .runtime import finalize_policy
 from .spec.loader import spec_to_dict
 from .spec.schema import EditSpec, target_label
 from .zoo.provenance import code_fingerprint, environment_info
@@ -108,11 +107,7 @@ def run_offline(spec: EditSpec, source: str = "<spec>", resolved=None) -> RunRes
             report.classifier[str(ts)] = {"val_accuracy": clf.val_accuracy, "best_epoch": clf.best_epoch}
             for target in spec.target_sets():
                 stage = f"the edit and open-loop evaluation of {target_label(target)} (training seed {ts})"
-                res = method.apply(ctx, target, ts)
-                if p.finalize and method.kind == "edited":
-                    if res.policy is ctx.base:
-                        res.policy = copy.deepcopy(res.policy)
-                    res.policy = finalize_policy(res.policy, p.base, p.file_dtypes)
+                res = apply_method(p, method, ctx, target, ts)
                 t = time.time()
                 sc = offline_scores(res.policy, p.base, r.extractor, clf.classifier, data, target, seed=ts)
                 timing["eval_s"] = timing.get("eval_s", 0.0) + time.time() - t

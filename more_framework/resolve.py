@@ -264,7 +264,7 @@ def check_lerobot_data(spec: EditSpec, task: Task, source: str) -> None:
         layout = open_layout(root)
     except LeRobotFormatError as e:
         raise SpecError(source, [f"data.root: {e}"]) from None
-    shapes, action_dim = observation_shapes(spec, task) if simulated(task) else (None, None)
+    shapes, action_dim = task_shapes(task, spec.eval.split) if simulated(task) else (None, None)
     problems = check(layout, spec.data, list(spec.modes), shapes, action_dim)
     if problems:
         raise SpecError(source, problems)

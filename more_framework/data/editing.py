@@ -86,11 +86,11 @@ def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, 
         fingerprint = dataset_fingerprint(dataset_path)
         per_mode = data_spec.per_mode
     elif data_spec.source == "lerobot":
-        from .lerobot_episodes import lerobot_fingerprint, load_lerobot_episodes
+        from .lerobot_episodes import load_lerobot_episodes
 
         root = dataset_path or data_spec.root
         episodes, source_summary = load_lerobot_episodes(data_spec, modes, root=root)
-        fingerprint = lerobot_fingerprint(root)
+        fingerprint = dataset_fingerprint(root)
         per_mode = data_spec.per_mode
     else:
         seeds = list(range(data_spec.seed_start, data_spec.seed_start + data_spec.count))

@@ -16,7 +16,6 @@ What goes where (the spec's ``data`` section with ``source: lerobot``, :class:`~
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -186,16 +185,4 @@ def load_lerobot_episodes(spec, modes: list[str], root: str | Path | None = None
     return episodes, summary
 
 
-def lerobot_fingerprint(root: str | Path) -> str:
-    """sha256 over the dataset's files (names and contents, read in blocks), as for our own datasets."""
-    root = Path(root)
-    h = hashlib.sha256()
-    for f in sorted(p for p in root.rglob("*") if p.is_file()):
-        h.update(str(f.relative_to(root)).encode())
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
-
-
-__all__ = ["BOOKKEEPING", "check", "feature_map", "lerobot_fingerprint", "load_lerobot_episodes"]
+__all__ = ["BOOKKEEPING", "check", "feature_map", "load_lerobot_episodes"]

@@ -94,7 +94,7 @@ def load_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: st
 
 
 def _lerobot_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str) -> TrainingData:
-    from ..data.lerobot_episodes import lerobot_fingerprint, load_lerobot_episodes
+    from ..data.lerobot_episodes import load_lerobot_episodes
     from ..data.lerobot_format import LeRobotFormatError
 
     root = find_path(spec.dataset.root)
@@ -102,7 +102,7 @@ def _lerobot_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source
         episodes, _ = load_lerobot_episodes(spec.dataset, list(task.modes), root=root)
     except (LeRobotFormatError, ValueError) as e:
         raise SpecError(source, [f"dataset: {e}"]) from None
-    return _select_training_data(spec, task, labeler, source, root, episodes, lerobot_fingerprint(root))
+    return _select_training_data(spec, task, labeler, source, root, episodes, dataset_fingerprint(root))
 
 
 def _select_training_data(spec: TrainSpec, task: Task, labeler: Labeler, source: str, dataset: Path,

@@ -137,12 +137,15 @@ def plugin_fingerprints(plugins: list) -> list[dict]:
 
 
 def dataset_fingerprint(path: str | Path) -> str:
-    """sha256 of a dataset directory's files (names and contents)."""
+    """sha256 of a dataset directory's files (names and contents), read in blocks: our datasets and LeRobotDataset
+    roots (whose videos may be larger than memory) alike."""
     path = Path(path)
     h = hashlib.sha256()
     for f in sorted(p for p in path.rglob("*") if p.is_file()):
         h.update(str(f.relative_to(path)).encode())
-        h.update(f.read_bytes())
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
     return h.hexdigest()
 
 
