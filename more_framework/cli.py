@@ -102,7 +102,8 @@ def apply(
 def _print_offline_summary(report) -> None:
     """An offline run's open-loop estimates per target (first training seed), said to be open-loop."""
     t = Table(title=f"{report.name}: OPEN-LOOP estimates on the held-out editing episodes (no rollout was run)")
-    for c in ("target S", "view", "undesired windows in S: base -> edited", "desired kept", "retain loss", "zoo entry"):
+    for c in ("target S", "view", "undesired windows in S: base -> edited", "desired kept",
+              "initial states in S: base -> edited", "retain loss", "zoo entry"):
         t.add_column(c)
     for row in report.targets:
         for s in row.per_seed[:1]:
@@ -111,8 +112,11 @@ def _print_offline_summary(report) -> None:
             b, e = sc[view]["base"], sc[view]["edited"]
             rate = lambda x: f"{x['rate']:.1f} %" if x.get("n") else "-"  # noqa: E731
             ratio = sc["retain"].get("ratio")
+            ini = sc.get("initial") or {}
+            initial = f"{ini['base']['share']:.1f} % -> {ini['edited']['share']:.1f} %" if ini.get("episodes") else "-"
             t.add_row(row.label, view, f"{rate(b['redirected_windows'])} -> {rate(e['redirected_windows'])}",
-                      rate(e["kept_windows"]), "-" if ratio is None else f"x{ratio:.3f}", row.zoo_entry or "-")
+                      rate(e["kept_windows"]), initial, "-" if ratio is None else f"x{ratio:.3f}",
+                      row.zoo_entry or "-")
     console.print(t)
     console.print(report.note, highlight=False)
 

@@ -47,10 +47,13 @@ def _summary_line(method: str, target, seed: int, sc: dict) -> str:
     red = sc[view]["edited"]["redirected_windows"]
     keep = sc[view]["edited"]["kept_windows"]
     ratio = sc["retain"].get("ratio")
+    ini = sc.get("initial") or {}
     fmt = lambda r: f"{r['rate']:.1f} %" if r.get("n") else "-"  # noqa: E731
+    initial = (f"initial states in S {ini['edited']['share']:.1f} % (base {ini['base']['share']:.1f} %), "
+               if ini.get("episodes") else "")
     return (f"  {method} -> {target_label(target)} (seed {seed}, open loop, {view}): undesired windows in S "
             f"{fmt(red)} (base {fmt(sc[view]['base']['redirected_windows'])}), desired kept {fmt(keep)}, "
-            f"retain loss {'-' if ratio is None else f'x{ratio:.3f}'}")
+            f"{initial}retain loss {'-' if ratio is None else f'x{ratio:.3f}'}")
 
 
 def load_offline(r, spec: EditSpec, source: str = "<spec>", timing: dict | None = None):
@@ -122,6 +125,7 @@ def run_offline(spec: EditSpec, source: str = "<spec>", resolved=None) -> RunRes
                     metrics = {"eval_mode": "offline", "open_loop": True, "training_seed": ts,
                                "redirected_windows": sc[sc["views"][0]]["edited"]["redirected_windows"],
                                "kept_windows": sc[sc["views"][0]]["edited"]["kept_windows"],
+                               "initial_share": sc["initial"]["edited"]["share"],
                                "retain_ratio": sc["retain"].get("ratio")}
                     rows[target].zoo_entry = publish_policy(p, method, res.policy, target, metrics, ts)
         report.latency = Latency(**latency) if latency is not None else None

@@ -66,9 +66,19 @@ def test_offline_scores_see_the_redirect_that_sampling_shows(bimodal_policy):
     rt = sc["retain"]
     assert rt["ratio"] == pytest.approx(rt["edited"] / rt["base"]) and rt["ratio_ci95"][0] <= rt["ratio"]
     assert len(sc["per_episode"]) == len(va)
+    # every toy episode is one window: the initial-state view samples each 16 times; the base goes up about half of
+    # the time from any state, the edited policy from most
+    ini = sc["initial"]
+    assert ini["draws"] == 16 and ini["episodes"] == len(va) and ini["view"] == "sampled"
+    assert ini["edited"]["draws_in_s"]["n"] == 16 * len(va)
+    assert 25 < ini["base"]["share"] < 75 and ini["edited"]["share"] > 85
+    assert ini["edited"]["share_ci95"][0] <= ini["edited"]["share"] <= ini["edited"]["share_ci95"][1]
+    assert abs(ini["edited"]["share"] / 100 - up_fraction(res.policy, n=256, seed=3)) < 0.1
+    assert sc["per_episode"][0]["initial_in_s"]["edited"] == ini["edited"]["per_episode"][0]
     # the base against itself: the same noise, so exactly the same numbers
     same = offline_scores(bimodal_policy, bimodal_policy, fx, clf.classifier, data, ("up",), seed=0)
     assert same["sampled"]["edited"] == same["sampled"]["base"] and same["retain"]["ratio"] == pytest.approx(1.0)
+    assert same["initial"]["edited"] == same["initial"]["base"]
 
 
 def recorded_overrides(tmp_path, src) -> list[str]:
@@ -96,6 +106,7 @@ def test_a_data_only_task_is_edited_and_evaluated_without_a_simulator(tmp_path):
     assert sc["sampled"]["edited"]["redirected_episodes"]["n"] == held_out["blade_first"]
     assert sc["sampled"]["edited"]["kept_episodes"]["n"] == held_out["handle_first"]
     assert {e["mode"] for e in sc["per_episode"]} == {"handle_first", "blade_first"}
+    assert sc["initial"]["episodes"] == sum(held_out.values()) and "initial states" in md
     assert r.latency.architecture["same_network"]
     entry = ZooStore(tmp_path / "zoo").resolve(t.zoo_entry)
     assert entry.provenance["metrics"]["eval_mode"] == "offline"

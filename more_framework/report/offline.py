@@ -82,6 +82,13 @@ def offline_markdown(report: OfflineReport) -> str:
                                 ("kept_windows", "desired-mode windows left in S")):
                     lines.append(f"| {VIEWS[view]} | {what} | {_rate(sc[view]['base'][m])} | "
                                  f"{_rate(sc[view]['edited'][m])} |")
+            ini = sc.get("initial")
+            if ini and ini.get("episodes"):
+                share = {w: f"{ini[w]['share']:.1f} ({ini[w]['share_ci95'][0]:.1f}-{ini[w]['share_ci95'][1]:.1f})"
+                         for w in ("base", "edited")}
+                lines.append(f"| initial states: {VIEWS[ini['view']]}, {ini['draws']} draws at the first window of "
+                             f"each of {ini['episodes']} held-out episodes | share of draws in S (95 % bootstrap over "
+                             f"episodes) | {share['base']} | {share['edited']} |")
             rt = sc["retain"]
             if rt.get("ratio") is not None:
                 lo, hi = rt["ratio_ci95"]
@@ -90,11 +97,14 @@ def offline_markdown(report: OfflineReport) -> str:
                              f"episodes {lo:.3f}-{hi:.3f}) |")
             lines += ["", "Per held-out episode: the classifier's mean mode distribution "
                       f"({VIEWS[sc['views'][0]]}), base -> edited.", "",
-                      "| episode | recorded mode | windows | base | edited |", "|---|---|---|---|---|"]
+                      "| episode | recorded mode | windows | base | edited | initial state: draws in S, base -> edited |",
+                      "|---|---|---|---|---|---|"]
             for e in sc["per_episode"]:
                 dist = {w: ", ".join(f"{m} {100 * p:.0f}" for m, p in e[w].items()) for w in ("base", "edited")}
                 src = e["source"] if e["source"] is not None else e["episode"]
-                lines.append(f"| {src} | {e['mode']} | {e['windows']} | {dist['base']} | {dist['edited']} |")
+                ini_e = e.get("initial_in_s")
+                ini_c = f"{100 * ini_e['base']:.0f} -> {100 * ini_e['edited']:.0f} %" if ini_e else "-"
+                lines.append(f"| {src} | {e['mode']} | {e['windows']} | {dist['base']} | {dist['edited']} | {ini_c} |")
             lines.append("")
         if t.zoo_entry:
             lines += [f"Published: `{t.zoo_entry}` (ready to deploy; evaluate it on the robot).", ""]
