@@ -60,8 +60,8 @@ def test_export_refusals_say_what_to_give(tmp_path):
         export_entry(ZOO, PUSH_T, tmp_path / "c", "lerobot", {"state_dims": "2", "crop": "1"})
     with pytest.raises(ZooError, match="'diffusion_policy' checkpoint, which exports the formats lerobot, not 'openpi'"):
         export_entry(ZOO, PUSH_T, tmp_path / "d", "openpi")
-    with pytest.raises(ZooError, match="'pi05' checkpoint, which exports no format"):
-        export_entry(ZOO, "knife_handover/pi05-base@1", tmp_path / "e", "lerobot")
+    with pytest.raises(ZooError, match="'pi05' checkpoint, which exports the formats lerobot, openpi, not 'onnx'"):
+        export_entry(ZOO, "knife_handover/pi05-base@1", tmp_path / "e", "onnx")
     full = tmp_path / "full"
     full.mkdir()
     (full / "keep.txt").write_text("mine")

@@ -121,6 +121,29 @@ class Pi05Backbone(Backbone):
         policy.eval()
         return policy
 
+    # ----------------------------------------------------------------------------------------------- export
+    export_formats = ("lerobot", "openpi")
+
+    def export(self, policy: Pi05Policy, source: Path, directory: Path, fmt: str, **options) -> list[str]:
+        """``lerobot``: LeRobot 0.4's ``pi05`` directory; ``openpi``: openpi's PyTorch checkpoint (see
+        :mod:`.export`). Options: ``dtype`` (``float32`` / ``bfloat16``; default: bfloat16 when the entry stores
+        bfloat16 weights) and, for openpi, ``asset_id`` (where its statistics go, ``assets/<asset_id>/``)."""
+        from .export import write_lerobot, write_openpi
+
+        allowed = {"dtype", "asset_id"} if fmt == "openpi" else {"dtype"}
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise ValueError(f"unknown export options {unknown}; pi05 --format {fmt} takes {sorted(allowed)}")
+        dtype = options.get("dtype") or self._stored_dtype(source)
+        if fmt == "openpi":
+            return write_openpi(policy, Path(directory), dtype, options.get("asset_id") or "more/edited")
+        return write_lerobot(policy, Path(directory), dtype)
+
+    def _stored_dtype(self, source: Path) -> str:
+        """bfloat16 when most of the entry's weights are stored so, else float32."""
+        dtypes = list(self.checkpoint_dtypes(Path(source)).values())
+        return "bfloat16" if dtypes and sum(d == "BF16" for d in dtypes) > len(dtypes) / 2 else "float32"
+
     # ---------------------------------------------------------------------------------------------- inspect
     @staticmethod
     def claims_checkpoint(directory: Path) -> bool:
