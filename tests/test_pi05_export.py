@@ -146,6 +146,10 @@ def test_what_the_stacks_cannot_build_is_refused_before_anything_is_written(tmp_
     found = ex.blockers(tiny, "lerobot")
     assert any("vision tower" in b for b in found) and any("vocabulary" in b for b in found)
     assert any("no LeRobot Gemma variant" in b for b in found)
+    # a 1024-wide PaliGemma decoder: LeRobot's config takes gemma_300m there, its model cannot run it
+    narrow = Pi05Config(action_dim=7, state_dim=8, **{k: v for k, v in ex.GEMMA_VARIANTS["gemma_300m"].items()},
+                        expert_depth=18)
+    assert [b for b in ex.blockers(narrow, "lerobot") if "PaliGemma's Gemma" in b]
     real = Pi05Config(action_dim=7, state_dim=8, image_keys=("base_0_rgb", "left_wrist_0_rgb"),
                       state_normalization="quantiles", action_normalization="quantiles", max_state_dim=None)
     assert ex.blockers(real, "lerobot") == [] and ex.blockers(real, "openpi") == []

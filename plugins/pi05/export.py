@@ -34,8 +34,11 @@ from .normalizer import LEROBOT_EPS, LEROBOT_MODES, OPENPI_EPS, OPENPI_MODES
 
 FORMATS = ("lerobot", "openpi")
 DTYPES = ("float32", "bfloat16")
-#: the Gemma variants each stack can build (LeRobot's ``PI05Config`` refuses others)
-VARIANTS = {"lerobot": ("gemma_2b", "gemma_300m"), "openpi": ("gemma_2b", "gemma_300m", "dummy")}
+#: the Gemma variants each stack can build and run, for PaliGemma's decoder ("") and the action expert: both project
+#: the image tokens to 2048 (``projection_dim``), so only a 2048-wide decoder runs (LeRobot's ``PI05Config`` accepts
+#: ``gemma_300m`` there and then fails on the first forward pass)
+VARIANTS = {"lerobot": {"": ("gemma_2b",), "expert_": ("gemma_2b", "gemma_300m")},
+            "openpi": {"": ("gemma_2b",), "expert_": ("gemma_2b", "gemma_300m", "dummy")}}
 #: parameters LeRobot keeps in float32 when it runs π0.5 in bfloat16 (``to_bfloat16_for_selected_params``)
 KEEP_FLOAT32 = ("vision_tower.vision_model.embeddings.patch_embedding.weight",
                 "vision_tower.vision_model.embeddings.patch_embedding.bias",
@@ -67,8 +70,9 @@ def blockers(cfg: Pi05Config, fmt: str) -> list[str]:
         have = {k: getattr(cfg, k) for k in SIGLIP_SO400M}
         out.append(f"the vision tower is {have}; {stack} always builds SigLIP So400m/14 {SIGLIP_SO400M}")
     for prefix, what in (("", "PaliGemma's Gemma"), ("expert_", "the action expert")):
-        if _variant(cfg, prefix, VARIANTS[fmt]) is None:
-            out.append(f"{what} has sizes no {stack} Gemma variant has (variants: {', '.join(VARIANTS[fmt])})")
+        if _variant(cfg, prefix, VARIANTS[fmt][prefix]) is None:
+            out.append(f"{what} has sizes no {stack} Gemma variant for it has (variants: "
+                       f"{', '.join(VARIANTS[fmt][prefix])})")
     if cfg.vocab_size != PALIGEMMA_VOCAB_SIZE:
         out.append(f"the vocabulary has {cfg.vocab_size} tokens; {stack} uses PaliGemma's {PALIGEMMA_VOCAB_SIZE} "
                    "(and its tokenizer)")
@@ -140,13 +144,18 @@ def foreign_state(policy, layout: str, dtype: str = "float32") -> dict[str, torc
         out[lead + io.PALIGEMMA_LM_HEAD] = out[embed]
     else:  # safetensors' load_model takes one name of a tied pair (a second is "unexpected"); openpi's converter
         out[io.PALIGEMMA_LM_HEAD] = out.pop(embed)  # saves the head, the name sorted first
-    out[lead + EXPERT_LM_HEAD] = torch.zeros(cfg.vocab_size, cfg.expert_width)
-    if dtype == "bfloat16":
-        out = {k: v if any(s in k for s in KEEP_FLOAT32) or not v.is_floating_point() else v.to(torch.bfloat16)
-               for k, v in out.items()}
-    # separate, contiguous tensors: safetensors refuses shared storage
-    return {k: v.float().contiguous().clone() if v.dtype == torch.float32 else v.contiguous().clone()
-            for k, v in out.items()}
+    want = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+    out[lead + EXPERT_LM_HEAD] = torch.zeros(cfg.vocab_size, cfg.expert_width, dtype=want)
+    seen: set[int] = set()
+    for k, v in out.items():
+        if v.is_floating_point():
+            v = v.float() if any(s in k for s in KEEP_FLOAT32) else v.to(want)
+        v = v.contiguous()
+        if v.data_ptr() in seen:  # safetensors refuses shared storage: the tied head gets its own copy
+            v = v.clone()
+        seen.add(v.data_ptr())
+        out[k] = v
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ LeRobot
@@ -168,8 +177,8 @@ def lerobot_config(cfg: Pi05Config, dtype: str) -> dict:
         "output_features": {"action": {"type": "ACTION", "shape": [cfg.action_dim]}},
         "device": "cpu", "use_amp": False, "push_to_hub": False, "repo_id": None, "private": None, "tags": None,
         "license": None,
-        "paligemma_variant": _variant(cfg, "", VARIANTS["lerobot"]) or "gemma_2b",
-        "action_expert_variant": _variant(cfg, "expert_", VARIANTS["lerobot"]) or "gemma_300m",
+        "paligemma_variant": _variant(cfg, "", VARIANTS["lerobot"][""]) or "gemma_2b",
+        "action_expert_variant": _variant(cfg, "expert_", VARIANTS["lerobot"]["expert_"]) or "gemma_300m",
         "dtype": dtype, "chunk_size": cfg.chunk_size, "n_action_steps": cfg.n_action_steps,
         "max_state_dim": cfg.max_state_dim or cfg.state_dim, "max_action_dim": cfg.max_action_dim,
         "num_inference_steps": cfg.num_inference_steps, "time_sampling_beta_alpha": cfg.time_beta_alpha,
@@ -235,8 +244,8 @@ def openpi_config(cfg: Pi05Config, dtype: str, asset_id: str) -> dict:
     data-config fields its checkpoint does not hold, under the names our loader and openpi's configs use."""
     return {
         "action_dim": cfg.max_action_dim, "action_horizon": cfg.chunk_size,
-        "paligemma_variant": _variant(cfg, "", VARIANTS["openpi"]) or "gemma_2b",
-        "action_expert_variant": _variant(cfg, "expert_", VARIANTS["openpi"]) or "gemma_300m",
+        "paligemma_variant": _variant(cfg, "", VARIANTS["openpi"][""]) or "gemma_2b",
+        "action_expert_variant": _variant(cfg, "expert_", VARIANTS["openpi"]["expert_"]) or "gemma_300m",
         "precision": dtype, "pi05": True, "discrete_state_input": bool(cfg.discrete_state_input),
         "max_token_len": cfg.tokenizer_max_length,
         "use_quantile_norm": cfg.action_normalization == "quantiles",
