@@ -176,4 +176,10 @@ def test_the_real_lerobot_loaded_a_real_size_export():
     assert rec["lerobot_version"] == "0.4.4" and rec["code"]["git_dirty"] is False
     assert rec["strict_load"] == {"missing": [], "unexpected": []}
     assert rec["parameters"] > 1_000_000_000
-    assert rec["max_abs_action_diff"] < 1e-3 and rec["prompt_equal"] and rec["state_normalized_max_diff"] < 1e-5
+    assert rec["prompt_equal"] and rec["state_normalized_max_diff"] < 1e-5 and rec["model_images_max_diff"] == 0
+    # LeRobot in float32: our numbers, stage by stage, to float32 rounding (actions up to ~5 in size)
+    f32 = rec["float32_rope"]
+    assert f32["prefix_embeddings"] < 1e-4 and f32["first_velocity"] < 1e-4 and rec["max_abs_action_diff"] < 1e-4
+    # its bfloat16 build rounds the rotary frequencies: a difference the network's own sensitivity does not explain
+    bf = rec["as_loaded_in_bfloat16_then_cast_to_float32"]
+    assert bf["first_velocity"] > 100 * bf["first_velocity_change_under_1e-6_prefix_perturbation"]
