@@ -158,3 +158,71 @@ def test_anchor_loss_is_zero_against_itself_and_trains_only_the_edited_policy(po
     base.load_state_dict(policy.state_dict())
     assert torch.allclose(policy.anchor_loss(b, base, generator=torch.Generator().manual_seed(3)), torch.zeros(6),
                           atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------- image observations
+IMAGE_SHAPES = {"image": (32, 48, 3), "state": (5,)}
+
+
+def image_batch(b=4):
+    g = torch.Generator().manual_seed(2)
+    return {"obs": {"image": torch.randint(0, 256, (b, 2, 32, 48, 3), generator=g, dtype=torch.uint8),
+                    "state": torch.randn(b, 2, 5, generator=g)},
+            "action": torch.randn(b, 8, 2, generator=g), "mode": torch.zeros(b, dtype=torch.long)}
+
+
+@pytest.fixture
+def image_policy():
+    torch.manual_seed(0)
+    return DiffusionPolicyBackbone().build({**TINY, "spatial_softmax_num_keypoints": 4}, obs_shapes=IMAGE_SHAPES,
+                                           action_dim=2)
+
+
+def test_image_keys_are_found_and_feed_the_condition(image_policy):
+    p = image_policy
+    assert p.config.image_keys == ("image",) and p.config.obs_keys == ("state",)
+    assert p.config.image_shape == (3, 32, 48)
+    b = image_batch()
+    p.fit_normalizers(b["obs"], b["action"])
+    cond = p.condition(b["obs"])
+    assert cond.shape == (4, p.config.global_cond_dim) == (4, 2 * (5 + 8))
+    # the image features are the condition's last 8 entries of each step, and they follow the image
+    other = {**b["obs"], "image": 255 - b["obs"]["image"]}
+    changed = (p.condition(other) - cond).abs().reshape(4, 2, 13)
+    assert changed[..., :5].max() == 0 and changed[..., 5:].max() > 0
+    # state-only keys of a task with images: the spec may leave the images out
+    q = DiffusionPolicyBackbone().build({**TINY, "image_keys": []}, obs_shapes=IMAGE_SHAPES, action_dim=2)
+    assert q.config.image_keys == () and not hasattr(q, "image_encoder")
+
+
+def test_image_encoder_trains_with_the_policy_but_is_frozen_in_edits(image_policy):
+    p = image_policy
+    b = image_batch()
+    p.fit_normalizers(b["obs"], b["action"])
+    p.bc_loss(b, generator=torch.Generator().manual_seed(0)).mean().backward()
+    enc = list(p.image_encoder.parameters())
+    assert any(x.grad is not None and x.grad.abs().sum() > 0 for x in enc)
+    editable = {id(x) for x in p.editable_parameters()}
+    assert editable == {id(x) for x in p.model.parameters()} and not editable & {id(x) for x in enc}
+
+
+def test_image_policy_checkpoint_round_trip(image_policy, tmp_path):
+    p = image_policy
+    b = image_batch()
+    p.fit_normalizers(b["obs"], b["action"])
+    backbone = DiffusionPolicyBackbone()
+    backbone.save(p, tmp_path)
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["image_keys"] == ["image"] and cfg["image_shape"] == [3, 32, 48]
+    q = backbone.load(tmp_path)
+    g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    torch.testing.assert_close(p.eval().predict_action_chunk(b["obs"], generator=g1),
+                               q.predict_action_chunk(b["obs"], generator=g2))
+
+
+def test_image_build_refuses_mismatched_images():
+    with pytest.raises(ValueError, match="different shapes"):
+        DiffusionPolicyBackbone().build(TINY, obs_shapes={"a": (32, 32, 3), "b": (16, 16, 3), "state": (5,)},
+                                        action_dim=2)
+    with pytest.raises(ValueError, match="not produced by the task"):
+        DiffusionPolicyBackbone().build({**TINY, "image_keys": ["wrist"]}, obs_shapes=IMAGE_SHAPES, action_dim=2)

@@ -2,23 +2,47 @@
 
 from __future__ import annotations
 
-from more_framework.plugin_api import Backbone
+from more_framework.plugin_api import Backbone, vector_observation
 
 from .config import DiffusionPolicyConfig
 from .policy import DiffusionPolicy
 
 
 class DiffusionPolicyBackbone(Backbone):
-    """Diffusion Policy (Chi et al.): 1-D conditional UNet, DDPM training, DDIM sampling.
+    """Diffusion Policy (Chi et al.): 1-D conditional UNet, DDPM training, DDIM sampling; state and image inputs.
 
-    Build, save and load are the plugin API's defaults: the config is :class:`DiffusionPolicyConfig` with the
-    task's vector observation keys and sizes, the checkpoint ``config.json`` + ``model.safetensors``."""
+    Save and load are the plugin API's defaults (``config.json`` + ``model.safetensors``). :meth:`build` adds the
+    task's observation keys to :class:`DiffusionPolicyConfig`: the vector ones as ``obs_keys`` (the spec's, else
+    every vector key, sorted) and the image ones (``(H, W, 3)``) as ``image_keys`` (the spec's, else every image
+    key, sorted), with their sizes."""
 
     name = "diffusion_policy"
     policy_class = DiffusionPolicy
     config_class = DiffusionPolicyConfig
 
     export_formats = ("lerobot",)
+
+    def build(self, config: dict, *, obs_shapes: dict[str, tuple], action_dim: int) -> DiffusionPolicy:
+        cfg = dict(config)
+        images = cfg.get("image_keys")
+        if images is None:
+            images = sorted(k for k, s in obs_shapes.items() if len(s) == 3 and s[-1] == 3)
+        images = tuple(images)
+        for k in images:
+            if k not in obs_shapes:
+                raise ValueError(f"image key {k!r} not produced by the task (it has {sorted(obs_shapes)})")
+            if len(obs_shapes[k]) != 3 or obs_shapes[k][-1] != 3:
+                raise ValueError(f"image key {k!r} has shape {obs_shapes[k]}; images are (H, W, 3)")
+        shapes = {tuple(obs_shapes[k]) for k in images}
+        if len(shapes) > 1:
+            raise ValueError(f"image keys {list(images)} have different shapes {sorted(shapes)}; one encoder "
+                             "takes one image size")
+        vectors = cfg.get("obs_keys") or sorted(k for k, s in obs_shapes.items() if len(s) == 1)
+        keys, dim = vector_observation(self.name, vectors, obs_shapes)
+        cfg.update(obs_keys=keys, obs_dim=dim, action_dim=int(action_dim), image_keys=images,
+                   image_shape=(3, *next(iter(shapes))[:2]) if images else ())
+        cfg.setdefault("type", self.name)
+        return DiffusionPolicy(DiffusionPolicyConfig.from_dict(cfg))
 
     def export(self, policy: DiffusionPolicy, source, directory, fmt: str, **options) -> list[str]:
         """``lerobot``: LeRobot's ``diffusion`` checkpoint (option ``state_dims``: how many observation entries are

@@ -9,11 +9,16 @@ from more_framework.plugin_api import PolicyConfig
 
 @dataclass
 class DiffusionPolicyConfig(PolicyConfig):
-    """Architecture, noise schedule and I/O shapes of a state-conditioned Diffusion Policy (Chi et al.).
+    """Architecture, noise schedule and I/O shapes of a Diffusion Policy (Chi et al.).
 
     The defaults are the original low-dimensional Push-T recipe: 1-D conditional UNet with FiLM conditioning on
     the observation history, DDPM training with epsilon prediction on the ``squaredcos_cap_v2`` schedule
     (100 steps), 10-step DDIM sampling, horizon 16 / 2 observation steps / 8 executed actions.
+
+    Image observations (``image_keys``) go through the original code's vision encoder, trained from scratch with the
+    policy: a ResNet (``vision_backbone``) with GroupNorm in place of BatchNorm, spatial-softmax keypoints
+    (``spatial_softmax_num_keypoints``), a linear layer and a ReLU; one encoder shared by every image key. Each
+    observation step's condition is then the normalised state vector followed by the image features.
     """
 
     obs_dim: int
@@ -34,11 +39,22 @@ class DiffusionPolicyConfig(PolicyConfig):
     clip_sample: bool = True
     # which observation keys (concatenated in order) form the state vector
     obs_keys: tuple[str, ...] = ("state",)
+    # image observation keys (uint8 (H, W, 3) frames) and the (3, H, W) they share; () for a state-only policy
+    image_keys: tuple[str, ...] = ()
+    image_shape: tuple[int, ...] = ()
+    vision_backbone: str = "resnet18"
+    use_group_norm: bool = True
+    spatial_softmax_num_keypoints: int = 32
     type: str = field(default="diffusion_policy")
 
     def __post_init__(self):
         self.down_dims = tuple(int(d) for d in self.down_dims)
         self.obs_keys = tuple(self.obs_keys)
+        self.image_keys = tuple(self.image_keys)
+        self.image_shape = tuple(int(v) for v in self.image_shape)
+        if self.image_keys and (len(self.image_shape) != 3 or self.image_shape[0] != 3):
+            raise ValueError(f"image_shape must be (3, H, W) for image_keys {list(self.image_keys)}, got "
+                             f"{list(self.image_shape)}")
         if self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
             raise ValueError(f"horizon {self.horizon} must be divisible by 2^(len(down_dims)-1)")
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
@@ -47,5 +63,10 @@ class DiffusionPolicyConfig(PolicyConfig):
             raise ValueError("only epsilon prediction is implemented (the original Diffusion Policy recipe)")
 
     @property
+    def image_feature_dim(self) -> int:
+        """Features per image key and observation step (2 per spatial-softmax keypoint)."""
+        return 2 * self.spatial_softmax_num_keypoints if self.image_keys else 0
+
+    @property
     def global_cond_dim(self) -> int:
-        return self.obs_dim * self.n_obs_steps
+        return (self.obs_dim + len(self.image_keys) * self.image_feature_dim) * self.n_obs_steps

@@ -15,6 +15,7 @@ from more_framework.plugin_api import Policy
 from .config import DiffusionPolicyConfig
 from .normalizer import RangeNormalizer
 from .unet import ConditionalUnet1D
+from .vision import RgbEncoder
 
 
 def _draw(fn, shape_args: tuple, generator: torch.Generator | None, device: torch.device, **kw) -> torch.Tensor:
@@ -38,6 +39,9 @@ class DiffusionPolicy(Policy):
             n_groups=config.n_groups,
         )
         self.obs_normalizer = RangeNormalizer(config.obs_dim)
+        if config.image_keys:
+            self.image_encoder = RgbEncoder(tuple(config.image_shape), config.vision_backbone, config.use_group_norm,
+                                            config.spatial_softmax_num_keypoints, crop_shape=None, resize_shape=None)
         self.action_normalizer = RangeNormalizer(config.action_dim)
         sched = dict(
             num_train_timesteps=config.num_train_timesteps,
@@ -65,9 +69,26 @@ class DiffusionPolicy(Policy):
         """Concatenate the configured observation keys: ``(B, n_obs_steps, obs_dim)``."""
         return torch.cat([obs[k].float() for k in self.config.obs_keys], dim=-1).to(self.device)
 
+    def image_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``(B, n_obs_steps, len(image_keys) * image_feature_dim)``: each image key's uint8 HWC frames (or floats
+        in [0, 1]) scaled to [-1, 1], channels first, through the shared encoder."""
+        s = self.n_obs_steps
+        feats = []
+        for k in self.config.image_keys:
+            x = obs[k][:, :s].to(self.device)
+            x = x.float() / 255.0 if not x.is_floating_point() else x.float()
+            b = x.shape[0]
+            x = (2.0 * x - 1.0).permute(0, 1, 4, 2, 3).flatten(0, 1)  # (B * S, 3, H, W)
+            feats.append(self.image_encoder(x).reshape(b, s, -1))
+        return torch.cat(feats, dim=-1)
+
     def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The policy condition ``c_t``: normalised, flattened observation history (policy-independent)."""
+        """The policy condition ``c_t``: the normalised observation history (and, with image keys, the encoder's
+        image features per step), flattened. Without images it is policy-independent; with images it depends on
+        the encoder, which an edit leaves frozen."""
         x = self.obs_normalizer.normalize(self.obs_vector(obs)[:, : self.n_obs_steps])
+        if self.config.image_keys:
+            x = torch.cat([x, self.image_features(obs)], dim=-1)
         return x.flatten(1)
 
     def noisy_prediction(self, batch: dict, timesteps: torch.Tensor | None = None,
@@ -107,7 +128,8 @@ class DiffusionPolicy(Policy):
         return (x_t - (1 - abar).sqrt() * eps_hat) / abar.sqrt()
 
     def editable_parameters(self) -> list[nn.Parameter]:
-        """MoRE edits the denoising UNet; the normalisers are statistics, not parameters."""
+        """MoRE edits the denoising UNet; the normalisers are statistics, not parameters, and the image encoder (if
+        any) stays frozen, as in the paper."""
         return list(self.model.parameters())
 
     # ----------------------------------------------------------------------------------------- inference

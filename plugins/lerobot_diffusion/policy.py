@@ -19,10 +19,10 @@ from torch import nn
 from more_framework.plugin_api import Policy
 from more_plugins.diffusion_policy.policy import DiffusionPolicy
 from more_plugins.diffusion_policy.unet import ConditionalUnet1D
+from more_plugins.diffusion_policy.vision import RgbEncoder
 from more_plugins.pi05.normalizer import foreign_affine
 
 from .config import LeRobotDiffusionConfig
-from .vision import RgbEncoder
 
 
 class Affine(nn.Module):

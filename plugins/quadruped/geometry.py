@@ -21,12 +21,14 @@ GOAL_X = 4.5
 SUCCESS_RADIUS = 0.3
 
 # Reset regions per split: start x, y, yaw ranges and the goal's y range. `eval` is the paper's; `demo` (the
-# demonstrations') is wider, so that `eval_wide` (issue 17's wider starts) stays inside what the demonstrations cover.
+# demonstrations') is wider; `eval_wide` (the wider starts of robustness checks, `eval.robustness`) lies halfway
+# between the two, inside what the demonstrations cover, as for the knife handover.
 RESETS = {
     "eval": {"x": (0.32, 0.82), "y": (-0.17, 0.16), "yaw": (-0.16, 0.14), "goal_y": (-0.25, 0.26)},
-    "demo": {"x": (0.25, 0.9), "y": (-0.25, 0.25), "yaw": (-0.25, 0.25), "goal_y": (-0.3, 0.3)},
+    "demo": {"x": (0.22, 0.92), "y": (-0.27, 0.26), "yaw": (-0.26, 0.24), "goal_y": (-0.33, 0.34)},
 }
-RESETS["eval_wide"] = RESETS["demo"]
+RESETS["eval_wide"] = {k: tuple(round((a + b) / 2, 3) for a, b in zip(RESETS["eval"][k], RESETS["demo"][k],
+                                                                       strict=True)) for k in RESETS["eval"]}
 SPLIT_STREAMS = {"eval": 1, "demo": 2, "eval_wide": 3}
 
 # The arena the episode must stay in (leaving it ends the episode as a failure).

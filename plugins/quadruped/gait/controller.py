@@ -1,7 +1,7 @@
 """The frozen Go1 gait at run time: Brax PPO's policy MLP in numpy, fed the observation Playground's joystick task
 builds, driving plain MuJoCo (no JAX).
 
-A gait directory holds the files `export.py` writes: `gait.json` (`GaitConfig`), `gait.safetensors` (normaliser
+A gait directory holds the files `export.py` writes: `config.json` (`GaitConfig`), `model.safetensors` (normaliser
 and MLP) and `robot.xml` (the Go1 with the joystick task's run-time settings written in). In the zoo it is the entry
 `quadruped/go1-gait`; `load_gait` takes a directory or a zoo entry (verified through its manifest).
 
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-GAIT_FILES = ("gait.json", "gait.safetensors", "robot.xml")
+GAIT_FILES = ("config.json", "model.safetensors", "robot.xml")
 
 
 @dataclasses.dataclass
@@ -113,8 +113,8 @@ def load_gait(source: str | Path, zoo_root: str | Path | None = None) -> Gait:
     missing = [f for f in GAIT_FILES if not (path / f).is_file()]
     if missing:
         raise FileNotFoundError(f"{path} is not a gait directory: missing {missing} (export.py writes them)")
-    config = GaitConfig.from_file(path / "gait.json")
-    return Gait(config, GaitPolicy(config, load_file(str(path / "gait.safetensors"))),
+    config = GaitConfig.from_file(path / "config.json")
+    return Gait(config, GaitPolicy(config, load_file(str(path / "model.safetensors"))),
                 (path / "robot.xml").read_text(), text, digest)
 
 

@@ -5,9 +5,9 @@ Runs where the training ran (the `quadruped-train` environment):
     python -m more_plugins.quadruped.gait.export --run results/training/go1_gait --out runs/go1_gait_export
 
 writes into OUT (a new or empty directory):
-  - `gait.safetensors`: the observation normaliser (mean, std of the policy's 48 inputs) and the policy MLP
+  - `model.safetensors`: the observation normaliser (mean, std of the policy's 48 inputs) and the policy MLP
     (Brax's `hidden_i` kernels and biases),
-  - `gait.json`: everything that describes the controller (observation layout, action scale, default pose, PD gains,
+  - `config.json`: everything that describes the controller (observation layout, action scale, default pose, PD gains,
     control and simulation steps, command range, layer sizes, activation, the versions it was trained with),
   - `robot.xml`: the Go1 of Playground's `Go1JoystickFlatTerrain`, with the settings that task changes at run time
     (simulation step, PD gains, joint damping, CCD iterations) written in, and the visual meshes left out (the body
@@ -133,7 +133,7 @@ def main(argv=None) -> None:
     for i, name in enumerate(layers):
         tensors[f"layers.{i}.weight"] = np.asarray(policy["params"][name]["kernel"], np.float32).T.copy()
         tensors[f"layers.{i}.bias"] = np.asarray(policy["params"][name]["bias"], np.float32)
-    save_file(tensors, str(args.out / "gait.safetensors"))
+    save_file(tensors, str(args.out / "model.safetensors"))
     default_pose = np.asarray(theirs.keyframe("home").qpos[7:], float)
     meta = json.loads((args.run / "params.json").read_text())
     import importlib.metadata as md
@@ -148,7 +148,7 @@ def main(argv=None) -> None:
                     "ppo": settings["ppo"]},
         "versions": {p: md.version(p) for p in ("playground", "brax", "jax", "mujoco", "mujoco-mjx")},
     }
-    (args.out / "gait.json").write_text(json.dumps(config, indent=1) + "\n")
+    (args.out / "config.json").write_text(json.dumps(config, indent=1) + "\n")
 
     spec = robot_spec(env, env_config)
     spec.compile()  # to_xml needs a compiled spec
@@ -175,7 +175,7 @@ def main(argv=None) -> None:
     save_file({"obs": obs, "actions": actions.astype(np.float32), "ctrls": ctrls, "qpos0": qpos0,
                "states": theirs_states}, str(args.out / "reference.safetensors"))
 
-    check = {"model": compare_models(reloaded, theirs),
+    check = {"code": train_ppo.code_state(), "run": str(args.run), "model": compare_models(reloaded, theirs),
              "open_loop_max_abs_state_diff": float(np.max(np.abs(ours_states - theirs_states))),
              "open_loop_steps": len(ctrls), "policy_samples": len(obs)}
     (args.out / "export_check.json").write_text(json.dumps(check, indent=1) + "\n")

@@ -1,0 +1,124 @@
+"""Publish an exported gait to the zoo (``quadruped/go1-gait``), with its training record and measured tracking.
+
+    python -m more_plugins.quadruped.gait.publish --export runs/go1_gait_export --run results/training/go1_gait
+
+Before anything is written: the export's files are loaded (the policy is rebuilt and replayed on the export's
+reference observations and the robot model on its reference states, as the tests do) and the training run's files
+are read. Then the tracking errors on held-out commands are measured in plain MuJoCo (``tracking``), and the entry
+is published atomically (``ZooStore.publish``) with provenance written here only: kind ``gait``, the training
+settings, every chunk's code state (taken when it started), the learning curve, the export's checks, the tracking
+report, this command's code fingerprint and environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .controller import GAIT_FILES, load_gait
+from .tracking import tracking_report
+
+EXPORT_FILES = (*GAIT_FILES, "reference.safetensors", "export_check.json")
+RUN_FILES = ("train.json", "params.json", "chunks.jsonl", "curve.jsonl")
+CURVE_KEYS = ("env_steps", "wall_s", "chunk", "eval/episode_reward", "eval/episode_reward/tracking_lin_vel",
+              "eval/episode_reward/tracking_ang_vel", "eval/avg_episode_length", "training/sps")
+POLICY_TOL = 1e-4
+
+
+def check_export(export: Path) -> dict:
+    """Load the export and replay its references; a mismatch is refused (the run's files stay as they are)."""
+    import mujoco
+    from safetensors.numpy import load_file
+
+    missing = [f for f in EXPORT_FILES if not (export / f).is_file()]
+    if missing:
+        raise SystemExit(f"{export}: missing {missing} (export.py writes them)")
+    gait = load_gait(export)
+    ref = load_file(str(export / "reference.safetensors"))
+    policy_diff = float(np.max(np.abs(gait.policy(ref["obs"]) - ref["actions"])))
+    model = mujoco.MjModel.from_xml_string(gait.robot_xml)
+    data = mujoco.MjData(model)
+    data.qpos[:] = ref["qpos0"]
+    data.ctrl[:] = ref["qpos0"][7:]
+    mujoco.mj_forward(model, data)
+    states = []
+    for ctrl in ref["ctrls"]:
+        data.ctrl[:] = ctrl
+        for _ in range(gait.config.n_substeps):
+            mujoco.mj_step(model, data)
+        states.append(np.concatenate([data.qpos, data.qvel]))
+    state_diff = float(np.max(np.abs(np.array(states) - ref["states"])))
+    if policy_diff > POLICY_TOL or state_diff > 1e-9:
+        raise SystemExit(f"{export}: the export does not replay its references (policy {policy_diff:.3g}, "
+                         f"states {state_diff:.3g})")
+    return {"policy_max_abs_diff": policy_diff, "open_loop_max_abs_state_diff": state_diff}
+
+
+def read_run(run: Path) -> dict:
+    missing = [f for f in RUN_FILES if not (run / f).is_file()]
+    if missing:
+        raise SystemExit(f"{run}: missing {missing} (a train_ppo output directory has them)")
+    lines = lambda f: [json.loads(x) for x in (run / f).read_text().splitlines() if x.strip()]  # noqa: E731
+    curve = [{k: r[k] for k in CURVE_KEYS if k in r} for r in lines("curve.jsonl")]
+    params = json.loads((run / "params.json").read_text())
+    return {"settings": json.loads((run / "train.json").read_text()), "chunks": lines("chunks.jsonl"),
+            "curve": curve, "env_steps": params["env_steps"], "wall_s": params["wall_s"]}
+
+
+def main(argv=None) -> None:
+    from more_framework.resolve import find_path
+    from more_framework.zoo import ZooStore
+    from more_framework.zoo.provenance import code_fingerprint, environment_info
+
+    from ..task import QuadrupedTask
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--export", type=Path, required=True, help="the directory export.py wrote")
+    parser.add_argument("--run", type=Path, required=True, help="the train_ppo directory it was exported from")
+    parser.add_argument("--zoo", default="zoo")
+    parser.add_argument("--name", default="quadruped/go1-gait")
+    parser.add_argument("--commands", type=int, default=64, help="held-out commands per set")
+    args = parser.parse_args(argv)
+
+    code = code_fingerprint([QuadrupedTask])
+    environment = environment_info()
+    replay = check_export(args.export)
+    run = read_run(args.run)
+    gait = load_gait(args.export)
+    if gait.config.trained.get("env_steps") != run["env_steps"]:
+        raise SystemExit(f"{args.export} holds a gait of {gait.config.trained.get('env_steps')} env steps, "
+                         f"{args.run} is at {run['env_steps']}: export it again")
+    tracking = tracking_report(gait, n=args.commands)
+    summary = {k: v["summary"] for k, v in tracking["sets"].items()}
+    provenance = {
+        "kind": "gait",
+        "backbone": None,
+        "task": "quadruped",
+        "parent": None,
+        "spec": {"description": "Unitree Go1 joystick gait, Brax PPO in MuJoCo Playground "
+                                f"({run['settings']['env']}), {run['env_steps'] / 1e6:.1f} M env steps on the CPU",
+                 **run["settings"]},
+        "training": {"env_steps": run["env_steps"], "wall_s": run["wall_s"], "chunks": run["chunks"],
+                     "curve": run["curve"]},
+        "export": {"check": json.loads((args.export / "export_check.json").read_text()), "replayed": replay},
+        "code": code,
+        "environment": environment,
+        "metrics": {"tracking": summary},
+        "tracking": tracking,
+    }
+    store = ZooStore(find_path(args.zoo))
+
+    def write(directory: Path) -> None:
+        for f in EXPORT_FILES:
+            shutil.copy2(args.export / f, directory / f)
+
+    entry = store.publish(args.name, write, provenance)
+    print(json.dumps({"published": entry.ref, "tracking": summary}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
