@@ -24,6 +24,24 @@ def test_publish_resolve_versions(tmp_path):
     assert [e.ref for e in z.list()] == ["task/model@1", "task/model@2"]
 
 
+def test_published_entries_are_readable_by_others(tmp_path):
+    """Whatever modes the writer leaves (safetensors writes 0600 files, mkdtemp makes a 0700 folder), an entry gets
+    the modes plain creation gives: 0666 / 0777 less the umask."""
+    import os
+    import stat
+
+    from more_framework.atomic import umask
+
+    def private(d):
+        _write(d)
+        os.chmod(d / "model.safetensors", 0o600)
+
+    e = ZooStore(tmp_path).publish("t/m", private, {"kind": "base"})
+    mask = umask()
+    assert stat.S_IMODE(e.path.stat().st_mode) == 0o777 & ~mask
+    assert {stat.S_IMODE(f.stat().st_mode) for f in e.path.iterdir()} == {0o666 & ~mask}
+
+
 def test_checksum_failure_is_detected(tmp_path):
     z = ZooStore(tmp_path)
     e = z.publish("t/m", _write, {})

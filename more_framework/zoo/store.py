@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import OutputExistsError, atomic_directory, write_text_atomic
+from ..atomic import OutputExistsError, atomic_directory, finish_tree, make_readable_dir, write_text_atomic
 
 _REF = re.compile(r"^(?P<ns>[A-Za-z0-9_.\-]+)/(?P<name>[A-Za-z0-9_.+\-]+)(@(?P<ver>\d+))?$")
 MANIFEST = "MANIFEST.json"
@@ -332,6 +332,7 @@ class ZooStore:
         self.root.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=self.root))
         try:
+            make_readable_dir(staging)
             write(staging)
             subdirs = sorted(p.name for p in staging.iterdir() if p.is_dir())
             if subdirs:
@@ -342,6 +343,7 @@ class ZooStore:
             (staging / PROVENANCE).write_text(json.dumps(prov, indent=2, default=str))
             files = {p.name: sha256_file(p) for p in sorted(staging.iterdir()) if p.is_file()}
             (staging / MANIFEST).write_text(manifest_text(files))
+            finish_tree(staging)  # readable by others whatever the writer made (safetensors writes 0600 files)
             parent = self.root / ns / nm
             parent.mkdir(parents=True, exist_ok=True)
             while True:
