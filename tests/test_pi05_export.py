@@ -141,7 +141,7 @@ def test_statistics_invert_each_stacks_formula():
             torch.testing.assert_close(s2, scale)
 
 
-def test_what_the_stacks_cannot_build_is_refused_before_anything_is_written(tmp_path):
+def test_what_the_stacks_cannot_build_is_refused_before_anything_is_written(tmp_path, monkeypatch):
     tiny = Pi05Config.tiny()
     found = ex.blockers(tiny, "lerobot")
     assert any("vision tower" in b for b in found) and any("vocabulary" in b for b in found)
@@ -161,9 +161,23 @@ def test_what_the_stacks_cannot_build_is_refused_before_anything_is_written(tmp_
                                                                         state_normalization="mean_std",
                                                                         action_normalization="quantiles"), "openpi"))
     # the shipped π0.5 is a tiny one: the command says why, and writes nothing
-    with pytest.raises(ValueError, match="(?s)cannot be written as a LeRobot checkpoint.*vision tower"):
+    with pytest.raises(ValueError, match="(?s)nothing was loaded or written.*cannot be written as a LeRobot "
+                       "checkpoint.*vision tower"):
         export_entry(ZooStore(ROOT / "zoo"), "knife_handover/pi05-base@1", tmp_path / "e", "lerobot")
     assert not (tmp_path / "e").exists()
+    # refused from the entry's config alone: the weights are never loaded (a real π0.5 takes a minute to load)
+    from more_plugins.pi05.backbone import Pi05Backbone
+
+    def no_load(self, directory):
+        raise AssertionError("the export loaded the weights before refusing")
+
+    monkeypatch.setattr(Pi05Backbone, "load", no_load)
+    with pytest.raises(ValueError, match="(?s)dtype 'float16': choose one of float32, bfloat16.*vision tower"):
+        export_entry(ZooStore(ROOT / "zoo"), "knife_handover/pi05-base@1", tmp_path / "g", "openpi",
+                     {"dtype": "float16"})
+    with pytest.raises(ValueError, match="asset_id '../x' must be a relative name"):
+        export_entry(ZooStore(ROOT / "zoo"), "knife_handover/pi05-base@1", tmp_path / "h", "openpi",
+                     {"asset_id": "../x"})
     with pytest.raises(ValueError, match="unknown export options \\['state_dims'\\]"):
         export_entry(ZooStore(ROOT / "zoo"), "knife_handover/pi05-base@1", tmp_path / "f", "openpi",
                      {"state_dims": "2"})

@@ -51,7 +51,7 @@ def test_our_diffusion_policy_exports_as_a_lerobot_checkpoint_with_the_same_acti
                                rtol=1e-4)
 
 
-def test_export_refusals_say_what_to_give(tmp_path):
+def test_export_refusals_say_what_to_give(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="give state_dims"):
         export_entry(ZOO, PUSH_T, tmp_path / "a", "lerobot")
     with pytest.raises(ValueError, match="state_dims must split the 5 observation entries"):
@@ -69,6 +69,13 @@ def test_export_refusals_say_what_to_give(tmp_path):
         export_entry(ZOO, PUSH_T, full, "lerobot", {"state_dims": "2"})
     assert (full / "keep.txt").read_text() == "mine" and not any(p.name.startswith(".") for p in tmp_path.iterdir())
     assert not (tmp_path / "a").exists()  # a refused export leaves nothing behind
+    # those refusals come from the entry's config.json, before its weights are loaded
+    def no_load(self, directory):
+        raise AssertionError("the export loaded the weights before refusing")
+
+    monkeypatch.setattr(DiffusionPolicyBackbone, "load", no_load)
+    with pytest.raises(ValueError, match="(?s)nothing was loaded or written.*state_dims must split"):
+        export_entry(ZOO, PUSH_T, tmp_path / "g", "lerobot", {"state_dims": "x"})
 
 
 def test_more_zoo_export_command(tmp_path):

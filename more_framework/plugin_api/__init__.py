@@ -58,6 +58,12 @@ _LAZY = {
     "FineTuneResult": "more_framework.training.fine_tune",
     "fit_mode_classifier": "more_framework.method.more",
     "edit_policy": "more_framework.method.more",
+    # the zoo, for plugins that ship their own components there (the quadruped task's gait) and publish them with
+    # provenance written by code
+    "ZooStore": "more_framework.zoo.store",
+    "ZooError": "more_framework.zoo.store",
+    "code_fingerprint": "more_framework.zoo.provenance",
+    "environment_info": "more_framework.zoo.provenance",
     # checkpoint inspection without loading weights
     "InspectError": "more_framework.inspect",
     "TensorInfo": "more_framework.inspect",

@@ -323,6 +323,13 @@ class Backbone(ABC):
         the file names written. ``options`` come from ``more zoo export -o KEY=VALUE``. Optional."""
         raise NotImplementedError(f"backbone {self.name!r} exports no format")
 
+    def check_export(self, source: Path, fmt: str, options: dict[str, str]) -> list[str]:
+        """Why the zoo entry at ``source`` cannot be written as ``fmt`` with these ``options``, worked out from its
+        small files (config, headers) before :meth:`export` loads its weights: bad or missing options, sizes the
+        other stack cannot build. One short message per problem; ``more zoo export`` refuses with them before
+        anything is loaded or written. Optional: the default finds nothing (``export`` may still refuse)."""
+        return []
+
     def check_against_task(self, directory: Path, obs_shapes: dict[str, tuple], action_dim: int) -> list[str]:
         """Whether the checkpoint in ``directory`` can run on a task whose observations have these per-frame shapes
         and whose actions have ``action_dim`` entries, worked out before its weights are read (cameras, state and

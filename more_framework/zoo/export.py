@@ -1,7 +1,8 @@
 """``more zoo export REF DIR --format F``: a verified zoo entry written as another stack's checkpoint.
 
 The entry's backbone does the writing (``Backbone.export``, with the formats it lists in ``export_formats``); this
-module verifies the entry, loads its policy, and has the backbone write into a staging directory that becomes ``DIR``
+module verifies the entry, asks the backbone what would stop the export (``Backbone.check_export``, from the
+entry's small files), loads its policy, and has the backbone write into a staging directory that becomes ``DIR``
 only when complete (an existing non-empty ``DIR`` is refused, as ``more zoo fetch`` does).
 """
 
@@ -11,6 +12,10 @@ from pathlib import Path
 
 from ..atomic import atomic_directory
 from .store import ZooError, ZooStore, _fetch_target
+
+
+class ExportRefusedError(ValueError):
+    """The entry's backbone found, before loading it, why it cannot be written in the asked format."""
 
 
 def parse_options(pairs: list[str]) -> dict[str, str]:
@@ -45,6 +50,12 @@ def export_entry(zoo: ZooStore, ref: str, dest: str | Path, fmt: str, options: d
                        + (f"the formats {', '.join(formats)}" if formats else "no format")
                        + f", not {fmt!r}")
     dest = _fetch_target(Path(dest))
+    # before the weights are loaded (a real π0.5 takes a minute): what the backbone can tell from the small files
+    check = getattr(backbone, "check_export", None)
+    problems = list(check(entry.path, fmt, dict(options or {}))) if check is not None else []
+    if problems:
+        raise ExportRefusedError(f"{entry.ref} is not exported as {fmt} (nothing was loaded or written):\n  - "
+                                 + "\n  - ".join(problems))
     policy = backbone.load(entry.path)
     with atomic_directory(dest) as tmp:
         written = backbone.export(policy, entry.path, tmp, fmt, **dict(options or {}))

@@ -55,15 +55,36 @@ def _processors(features: dict, stats: dict[str, dict[str, torch.Tensor]], direc
     return [f"{PRE}.json", pre_file, f"{POST}.json", post_file]
 
 
+def export_problems(cfg, options: dict) -> list[str]:
+    """Why our Diffusion Policy of config ``cfg`` cannot be written as LeRobot's ``diffusion`` checkpoint with these
+    export options (``state_dims``), from the config alone; empty when it can."""
+    unknown = sorted(set(options) - {"state_dims"})
+    if unknown:
+        return [f"unknown export options {unknown}; diffusion_policy takes state_dims"]
+    out = []
+    dims = options.get("state_dims")
+    if dims is None:
+        out.append(f"give state_dims: how many of the {cfg.obs_dim} observation entries ({', '.join(cfg.obs_keys)}) "
+                   "are the robot's state (observation.state); the rest become observation.environment_state (e.g. "
+                   "more zoo export REF DIR --format lerobot -o state_dims=2 for Push-T's agent position)")
+    elif not str(dims).lstrip("-").isdigit() or not 0 < int(dims) < cfg.obs_dim:
+        out.append(f"state_dims must split the {cfg.obs_dim} observation entries ({', '.join(cfg.obs_keys)}) into "
+                   f"observation.state and observation.environment_state: 1 .. {cfg.obs_dim - 1}, got {dims} "
+                   "(LeRobot's Diffusion Policy needs an environment state or an image)")
+    if cfg.n_groups != 8:
+        out.append(f"n_groups {cfg.n_groups}: LeRobot's UNet always gives its last block 8 groups, so only a policy "
+                   "with n_groups 8 exports exactly")
+    if getattr(cfg, "image_keys", ()):
+        out.append(f"image observations {list(cfg.image_keys)}: the LeRobot export writes state-only Diffusion "
+                   "Policies so far")
+    return out
+
+
 def lerobot_config(cfg, state_dims: int) -> dict:
     """LeRobot's ``DiffusionConfig`` (as ``config.json``) for our :class:`DiffusionPolicyConfig` ``cfg``."""
-    if not 0 < state_dims < cfg.obs_dim:
-        raise ExportError(f"state_dims must split the {cfg.obs_dim} observation entries ({', '.join(cfg.obs_keys)}) "
-                          f"into observation.state and observation.environment_state: 1 .. {cfg.obs_dim - 1}, got "
-                          f"{state_dims} (LeRobot's Diffusion Policy needs an environment state or an image)")
-    if cfg.n_groups != 8:
-        raise ExportError(f"n_groups {cfg.n_groups}: LeRobot's UNet always gives its last block 8 groups, so only a "
-                          "policy with n_groups 8 exports exactly")
+    problems = export_problems(cfg, {"state_dims": state_dims})
+    if problems:
+        raise ExportError(problems[0])
     feat = lambda kind, n: {"type": kind, "shape": [int(n)]}  # noqa: E731
     return {
         "type": "diffusion", "n_obs_steps": cfg.n_obs_steps,
@@ -89,11 +110,9 @@ def lerobot_config(cfg, state_dims: int) -> dict:
 def export_diffusion_policy(policy, directory: Path, state_dims: int | None = None) -> list[str]:
     """Write our Diffusion Policy as a LeRobot ``diffusion`` checkpoint (LeRobot >= 0.4 layout) into ``directory``."""
     cfg = policy.config
-    if state_dims is None:
-        raise ExportError(f"give state_dims: how many of the {cfg.obs_dim} observation entries "
-                          f"({', '.join(cfg.obs_keys)}) are the robot's state (observation.state); the rest become "
-                          "observation.environment_state (e.g. more zoo export REF DIR --format lerobot -o "
-                          "state_dims=2 for Push-T's agent position)")
+    problems = export_problems(cfg, {} if state_dims is None else {"state_dims": state_dims})
+    if problems:
+        raise ExportError(problems[0])
     lcfg = lerobot_config(cfg, int(state_dims))
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "config.json").write_text(json.dumps(lcfg, indent=4))

@@ -128,16 +128,23 @@ class Pi05Backbone(Backbone):
         """``lerobot``: LeRobot 0.4's ``pi05`` directory; ``openpi``: openpi's PyTorch checkpoint (see
         :mod:`.export`). Options: ``dtype`` (``float32`` / ``bfloat16``; default: bfloat16 when the entry stores
         bfloat16 weights) and, for openpi, ``asset_id`` (where its statistics go, ``assets/<asset_id>/``)."""
-        from .export import write_lerobot, write_openpi
+        from .export import ExportError, option_problems, write_lerobot, write_openpi
 
-        allowed = {"dtype", "asset_id"} if fmt == "openpi" else {"dtype"}
-        unknown = sorted(set(options) - allowed)
-        if unknown:
-            raise ValueError(f"unknown export options {unknown}; pi05 --format {fmt} takes {sorted(allowed)}")
+        problems = option_problems(fmt, options)
+        if problems:
+            raise ExportError(problems[0])
         dtype = options.get("dtype") or self._stored_dtype(source)
         if fmt == "openpi":
             return write_openpi(policy, Path(directory), dtype, options.get("asset_id") or "more/edited")
         return write_lerobot(policy, Path(directory), dtype)
+
+    def check_export(self, source: Path, fmt: str, options: dict[str, str]) -> list[str]:
+        """Options and what LeRobot / openpi cannot build, from the entry's ``config.json`` (before the weights of
+        a real-size π0.5 are loaded, which takes a minute)."""
+        from .export import export_problems
+
+        raw = io.read_config(Path(source))
+        return export_problems(Pi05Config.from_dict({**raw, **self.overrides}), fmt, options)
 
     def _stored_dtype(self, source: Path) -> str:
         """bfloat16 when most of the entry's weights are stored so, else float32."""

@@ -99,6 +99,31 @@ def blockers(cfg: Pi05Config, fmt: str) -> list[str]:
     return out
 
 
+def option_problems(fmt: str, options: dict) -> list[str]:
+    """What is wrong with ``more zoo export -o`` options for ``fmt`` (``dtype``; for openpi also ``asset_id``)."""
+    allowed = {"dtype", "asset_id"} if fmt == "openpi" else {"dtype"}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        return [f"unknown export options {unknown}; pi05 --format {fmt} takes {sorted(allowed)}"]
+    out = []
+    if options.get("dtype") is not None and options["dtype"] not in DTYPES:
+        out.append(f"dtype {options['dtype']!r}: choose one of {', '.join(DTYPES)}")
+    asset_id = options.get("asset_id")
+    if asset_id is not None and (not asset_id or asset_id.startswith("/") or ".." in Path(asset_id).parts):
+        out.append(f"asset_id {asset_id!r} must be a relative name such as 'myorg/mytask'")
+    return out
+
+
+def export_problems(cfg: Pi05Config, fmt: str, options: dict) -> list[str]:
+    """Everything that stops the export of a policy of config ``cfg`` as ``fmt`` with ``options`` (empty: none)."""
+    found = option_problems(fmt, options)
+    blocked = blockers(cfg, fmt)
+    if blocked:
+        found.append(f"this π0.5 cannot be written as a {STACKS[fmt]} checkpoint that {STACKS[fmt]} would run the "
+                     "same:\n    - " + "\n    - ".join(blocked))
+    return found
+
+
 def check_exportable(cfg: Pi05Config, fmt: str) -> None:
     found = blockers(cfg, fmt)
     if found:

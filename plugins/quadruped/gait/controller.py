@@ -105,8 +105,7 @@ def load_gait(source: str | Path, zoo_root: str | Path | None = None) -> Gait:
     if text.startswith("zoo:"):
         import os
 
-        from more_framework.resolve import find_path
-        from more_framework.zoo import ZooStore
+        from more_framework.plugin_api import ZooStore, find_path
 
         entry = ZooStore(find_path(zoo_root or os.environ.get("MORE_ZOO", "zoo"))).resolve(text)
         path, digest = entry.path, entry.digest

@@ -70,9 +70,7 @@ def read_run(run: Path) -> dict:
 
 
 def main(argv=None) -> None:
-    from more_framework.resolve import find_path
-    from more_framework.zoo import ZooStore
-    from more_framework.zoo.provenance import code_fingerprint, environment_info
+    from more_framework.plugin_api import ZooStore, code_fingerprint, environment_info, find_path
 
     from ..task import QuadrupedTask
 
