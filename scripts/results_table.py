@@ -800,6 +800,48 @@ def offline_block() -> str:
     return "\n".join(lines + ([""] + notes if notes else []))
 
 
+def gait_block() -> str:
+    """The quadruped task's gait entries: training (env steps, wall time, chunks and the code each ran), the learning
+    curve and the command tracking measured by ``gait/publish.py``, all from the entries' provenance."""
+    from more_framework.zoo.store import ZooStore
+
+    store = ZooStore(ROOT / "zoo")
+    entries = [e for e in store.list() if e.provenance.get("kind") == "gait"]
+    if not entries:
+        return "No gait entry yet (`python -m more_plugins.quadruped.gait.publish`, above)."
+    out = []
+    for e in entries:
+        p = e.provenance
+        tr = p["training"]
+        chunks = ", ".join(f"{c['chunk']}: {(c['code'].get('git_commit') or '?')[:7]}"
+                           f"{' (dirty tree)' if c['code'].get('git_dirty') else ''}" for c in tr["chunks"])
+        out += [f"**`{e.ref}`**: {tr['env_steps'] / 1e6:.1f} M environment steps in {tr['wall_s'] / 3600:.2f} h of "
+                f"training on {p['environment'].get('cpus', '?')} CPU cores ({len(tr['chunks'])} chunk(s); code at each "
+                f"chunk's start: {chunks}); published by code {(p['code'].get('git_commit') or '?')[:7]}"
+                f"{' (dirty tree)' if p['code'].get('git_dirty') else ''}.", "",
+                "| command set | commands | falls | planar velocity error (m/s): mean / median / p90 | standing still "
+                "| yaw-rate error (rad/s): mean / median / p90 | standing still |", "|---|---|---|---|---|---|---|"]
+        for name, sm in p["metrics"]["tracking"].items():
+            v, w, still = sm["v_err"], sm["yaw_rate_err"], sm["standing_still"]
+            out.append(f"| {name} | {sm['n']} | {sm['falls']} | {v['mean']:.3f} / {v['median']:.3f} / {v['p90']:.3f} "
+                       f"| {still['v_err']:.3f} | {w['mean']:.3f} / {w['median']:.3f} / {w['p90']:.3f} "
+                       f"| {still['yaw_rate_err']:.3f} |")
+        curve = [r for r in tr["curve"] if "eval/episode_reward" in r]
+        out += ["", "Learning curve (Brax's evaluation episodes, 1000 steps at most, with Playground's observation "
+                "noise; the tracking columns are the per-step mean of Playground's tracking rewards, exp(-error^2 / 0.25) scaled by "
+                "1.0 for the planar velocity and 0.5 for the yaw rate, so at most 1.0 and 0.5):", "",
+                "| env steps (M) | hours | episode reward | episode length | linear tracking / step | yaw tracking / step "
+                "| env steps/s |", "|---|---|---|---|---|---|---|"]
+        for r in curve:
+            n = max(r.get("eval/avg_episode_length", 1.0), 1.0)
+            sps = f"{r['training/sps']:.0f}" if "training/sps" in r else "-"
+            out.append(f"| {r['env_steps'] / 1e6:.1f} | {r['wall_s'] / 3600:.2f} | {r['eval/episode_reward']:.2f} "
+                       f"| {n:.0f} | {r.get('eval/episode_reward/tracking_lin_vel', 0.0) / n:.3f} "
+                       f"| {r.get('eval/episode_reward/tracking_ang_vel', 0.0) / n:.3f} | {sps} |")
+        out.append("")
+    return "\n".join(out).rstrip()
+
+
 def documents() -> dict[Path, list[tuple[str, str, str]]]:
     """Every generated block: document -> [(marker, heading written before a new block, content)]."""
     results = [(marker, heading, "\n\n".join(f"### {title}\n\n{body}" for title, body in tables))
@@ -813,7 +855,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
             ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
                                           ("proxy", "", proxy_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
-            ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())]}
+            ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())],
+            ROOT / "docs" / "tasks" / "quadruped.md": [("gait", "## The shipped gait\n\n", gait_block())]}
 
 
 def rendered() -> dict[Path, str]:

@@ -195,7 +195,7 @@ class _Budget(Exception):
 
 
 def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: dict, num_eval_envs: int,
-                seconds: float | None = None) -> dict:
+                seconds: float | None = None, policy_layers=POLICY_LAYERS, value_layers=VALUE_LAYERS) -> dict:
     import functools
 
     import jax
@@ -205,7 +205,7 @@ def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: di
 
     out.mkdir(parents=True, exist_ok=True)
     settings = {"env": ENV_NAME, "command_a": list(command_a), "ppo": ppo,
-                "policy_layers": list(POLICY_LAYERS), "value_layers": list(VALUE_LAYERS)}
+                "policy_layers": list(policy_layers), "value_layers": list(value_layers)}
     settings_file = out / "train.json"
     if settings_file.exists():
         previous = json.loads(settings_file.read_text())
@@ -224,8 +224,8 @@ def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: di
     env, env_config = load_env(command_a)
     eval_env, _ = load_env(command_a)
     network_factory = functools.partial(
-        ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=POLICY_LAYERS,
-        value_hidden_layer_sizes=VALUE_LAYERS, policy_obs_key="state", value_obs_key="privileged_state")
+        ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=tuple(policy_layers),
+        value_hidden_layer_sizes=tuple(value_layers), policy_obs_key="state", value_obs_key="privileged_state")
     start = time.time()
     base_steps, base_wall = meta["env_steps"], meta["wall_s"]
     curve = (out / "curve.jsonl").open("a")
@@ -273,11 +273,15 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=DEFAULT_PPO["num_envs"])
     parser.add_argument("--num-eval-envs", type=int, default=16)
+    parser.add_argument("--batch-size", type=int, default=DEFAULT_PPO["batch_size"])
+    parser.add_argument("--policy-layers", type=int, nargs="+", default=list(POLICY_LAYERS),
+                        help="hidden sizes of the policy MLP (tiny ones make test fixtures)")
+    parser.add_argument("--value-layers", type=int, nargs="+", default=list(VALUE_LAYERS))
     args = parser.parse_args(argv)
-    ppo = dict(DEFAULT_PPO, num_envs=args.num_envs)
+    ppo = dict(DEFAULT_PPO, num_envs=args.num_envs, batch_size=args.batch_size)
     evals = max(1, args.steps // args.eval_every)
     meta = train_chunk(args.out, args.steps, evals, args.seed + _chunks_done(args.out), DEFAULT_COMMAND_A, ppo,
-                       args.num_eval_envs, args.seconds)
+                       args.num_eval_envs, args.seconds, args.policy_layers, args.value_layers)
     print(json.dumps(meta))
 
 
