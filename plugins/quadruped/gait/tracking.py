@@ -77,3 +77,38 @@ def tracking_report(gait: Gait, n: int = 32, seed: int = 0) -> dict:
                             "p90": round(float(np.percentile(values, 90)), 4)}
         out["sets"][kind] = {"summary": summary, "commands": rows}
     return out
+
+
+def main(argv=None) -> None:
+    """``python -m more_plugins.quadruped.gait.tracking --gait DIR --out FILE``: measure a gait (an export directory
+    or ``zoo:REF``) and write the report, with the code fingerprint taken before measuring, to FILE (new)."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    from more_framework.plugin_api import code_fingerprint, environment_info
+
+    from ..task import QuadrupedTask
+    from .controller import load_gait
+
+    parser = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    parser.add_argument("--gait", required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--commands", type=int, default=64, help="held-out commands per set")
+    args = parser.parse_args(argv)
+    if args.out.exists():
+        raise SystemExit(f"{args.out} exists; give a new file")
+    code = code_fingerprint([QuadrupedTask])
+    code.pop("files", None)  # the per-file digests stay in zoo entries; a training record keeps the commit and sha256
+    gait = load_gait(args.gait)
+    report = {"gait": args.gait, "digest": gait.digest, "trained": gait.config.trained, "code": code,
+              "environment": environment_info(), "tracking": tracking_report(gait, n=args.commands)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
+    tmp.write_text(json.dumps(report, indent=1) + "\n")
+    tmp.rename(args.out)
+    print(json.dumps({k: v["summary"] for k, v in report["tracking"]["sets"].items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
