@@ -7,7 +7,8 @@ and MLP) and `robot.xml` (the Go1 with the joystick task's run-time settings wri
 
 Observation (48, Playground's `state` without its training noise): base linear velocity in the IMU frame (3),
 gyro (3), gravity in the IMU frame (3), joint angles minus the default pose (12), joint velocities (12), the last
-action (12) and the command (v_x, v_y, yaw rate) (3). Action: 12 joint offsets in [-1, 1]; the PD targets are
+action (12: as Playground gives it, the action applied before the latest one, since its step builds the observation
+before recording the step's action) and the command (v_x, v_y, yaw rate) (3). Action: 12 joint offsets in [-1, 1]; the PD targets are
 `default_pose + action_scale * action`, held for `ctrl_dt / sim_dt` physics steps.
 """
 
@@ -126,7 +127,9 @@ class GaitController:
         self.gait, self.model, self.data = gait, model, data
         c = gait.config
         self.default_pose = np.asarray(c.default_pose, float)
-        self.last_action = np.zeros(c.action_size)
+        # the two actions applied last, older first. Playground builds a step's observation before it records that
+        # step's action, so the "last action" the policy sees is the one applied before the latest (zeros at first)
+        self.applied = [np.zeros(c.action_size), np.zeros(c.action_size)]
         self._imu = model.site("imu").id
         self._sensor = {name: slice(model.sensor_adr[model.sensor(name).id],
                                     model.sensor_adr[model.sensor(name).id] + model.sensor_dim[model.sensor(name).id])
@@ -136,13 +139,14 @@ class GaitController:
         self._mujoco = mujoco
 
     def reset(self) -> None:
-        self.last_action = np.zeros(self.gait.config.action_size)
+        n = self.gait.config.action_size
+        self.applied = [np.zeros(n), np.zeros(n)]
 
     def observation(self, command: np.ndarray) -> np.ndarray:
         d = self.data
         gravity = d.site_xmat[self._imu].reshape(3, 3).T @ np.array([0.0, 0.0, -1.0])
         return np.concatenate([d.sensordata[self._sensor["local_linvel"]], d.sensordata[self._sensor["gyro"]],
-                               gravity, d.qpos[7:19] - self.default_pose, d.qvel[6:18], self.last_action,
+                               gravity, d.qpos[7:19] - self.default_pose, d.qvel[6:18], self.applied[0],
                                np.asarray(command, float)]).astype(np.float32)
 
     def step(self, command: np.ndarray) -> None:
@@ -151,4 +155,4 @@ class GaitController:
         self.data.ctrl[:12] = self.default_pose + self.gait.config.action_scale * action
         for _ in range(self.gait.config.n_substeps):
             self._mujoco.mj_step(self.model, self.data)
-        self.last_action = action
+        self.applied = [self.applied[1], action]

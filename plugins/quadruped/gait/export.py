@@ -14,7 +14,8 @@ writes into OUT (a new or empty directory):
     inertias are given explicitly, so the meshes never entered the dynamics; the collision primitives stay and are
     what is drawn),
   - `reference.safetensors`: the checks the quadruped plugin's tests replay: observations with Brax's deterministic
-    actions for them, and a control sequence with the MuJoCo states it gives on Playground's own model,
+    actions for them, a control sequence with the MuJoCo states it gives on Playground's own model, and a stretch of
+    Playground's own closed loop (MJX, no observation noise) with the data each observation was built from,
   - `export_check.json`: what was compared here and the differences found.
 """
 
@@ -104,6 +105,32 @@ def replay(model, ctrls: np.ndarray, qpos0: np.ndarray, n_substeps: int) -> np.n
     return np.array(states)
 
 
+def closed_loop_reference(env, infer, steps: int = 30, command=(0.6, 0.0, 0.0)) -> dict:
+    """Playground's own closed loop without observation noise: Brax's deterministic policy holding ``command`` from a
+    reset. Per step: the data the observation is built from (qpos, qvel, sensordata, the IMU's orientation), the
+    observation the policy saw, and its action; the tests rebuild each observation from that data."""
+    import jax
+    import jax.numpy as jp
+
+    env._config.noise_config.level = 0.0
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    info = dict(state.info)
+    info["command"], info["steps_until_next_cmd"] = jp.array(command, jp.float32), jp.array(10 ** 6)
+    state = state.replace(info=info)
+    imu = env.mj_model.site("imu").id
+    rows = {k: [] for k in ("qpos", "qvel", "sensordata", "imu_xmat", "obs", "action")}
+    for k in range(steps):
+        action, _ = infer(state.obs, jax.random.PRNGKey(k))
+        for key, value in (("qpos", state.data.qpos), ("qvel", state.data.qvel), ("sensordata", state.data.sensordata),
+                           ("imu_xmat", state.data.site_xmat[imu]), ("obs", state.obs["state"]), ("action", action)):
+            rows[key].append(np.asarray(value, np.float64))
+        state = step(state, action)
+    out = {f"loop_{k}": np.array(v) for k, v in rows.items()}
+    out["loop_command"] = np.array(command, np.float64)
+    return out
+
+
 def main(argv=None) -> None:
     import jax
     import mujoco
@@ -172,8 +199,9 @@ def main(argv=None) -> None:
     ctrls = default_pose + 0.3 * np.sin(np.linspace(0, 12, 150))[:, None] * rng.uniform(-1, 1, (1, 12))
     theirs_states = replay(theirs, ctrls, qpos0, n_substeps)
     ours_states = replay(reloaded, ctrls, qpos0, n_substeps)
+    loop = closed_loop_reference(env, jax.jit(infer))
     save_file({"obs": obs, "actions": actions.astype(np.float32), "ctrls": ctrls, "qpos0": qpos0,
-               "states": theirs_states}, str(args.out / "reference.safetensors"))
+               "states": theirs_states, **loop}, str(args.out / "reference.safetensors"))
 
     check = {"code": train_ppo.code_state(), "run": str(args.run), "model": compare_models(reloaded, theirs),
              "open_loop_max_abs_state_diff": float(np.max(np.abs(ours_states - theirs_states))),

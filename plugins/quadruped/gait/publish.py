@@ -27,6 +27,7 @@ RUN_FILES = ("train.json", "params.json", "chunks.jsonl", "curve.jsonl")
 CURVE_KEYS = ("env_steps", "wall_s", "chunk", "eval/episode_reward", "eval/episode_reward/tracking_lin_vel",
               "eval/episode_reward/tracking_ang_vel", "eval/avg_episode_length", "training/sps")
 POLICY_TOL = 1e-4
+OBS_TOL = 1e-5
 
 
 def check_export(export: Path) -> dict:
@@ -52,10 +53,33 @@ def check_export(export: Path) -> dict:
             mujoco.mj_step(model, data)
         states.append(np.concatenate([data.qpos, data.qvel]))
     state_diff = float(np.max(np.abs(np.array(states) - ref["states"])))
-    if policy_diff > POLICY_TOL or state_diff > 1e-9:
+    obs_diff = observation_diff(gait, model, ref)
+    if policy_diff > POLICY_TOL or state_diff > 1e-9 or obs_diff > OBS_TOL:
         raise SystemExit(f"{export}: the export does not replay its references (policy {policy_diff:.3g}, "
-                         f"states {state_diff:.3g})")
-    return {"policy_max_abs_diff": policy_diff, "open_loop_max_abs_state_diff": state_diff}
+                         f"states {state_diff:.3g}, observations {obs_diff:.3g})")
+    return {"policy_max_abs_diff": policy_diff, "open_loop_max_abs_state_diff": state_diff,
+            "closed_loop_max_abs_obs_diff": obs_diff}
+
+
+def observation_diff(gait, model, ref: dict) -> float:
+    """Largest difference between the observations Playground built in its own closed loop and the ones
+    :class:`GaitController` builds from the same data (and the same actions applied before)."""
+    import mujoco
+
+    from .controller import GaitController
+
+    data = mujoco.MjData(model)
+    ctl = GaitController(gait, model, data)
+    imu = model.site("imu").id
+    worst = 0.0
+    for k in range(len(ref["loop_obs"])):
+        data.qpos[:], data.qvel[:] = ref["loop_qpos"][k], ref["loop_qvel"][k]
+        data.sensordata[:] = ref["loop_sensordata"][k]
+        data.site_xmat[imu] = ref["loop_imu_xmat"][k].reshape(-1)
+        zero = np.zeros(gait.config.action_size)
+        ctl.applied = [ref["loop_action"][k - 2] if k >= 2 else zero, ref["loop_action"][k - 1] if k >= 1 else zero]
+        worst = max(worst, float(np.max(np.abs(ctl.observation(ref["loop_command"]) - ref["loop_obs"][k]))))
+    return worst
 
 
 def read_run(run: Path) -> dict:
