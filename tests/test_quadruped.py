@@ -35,6 +35,7 @@ def test_exported_gait_replays_brax_and_playground(gait):
 
     diffs = check_export(FIXTURE / "tiny_gait")
     assert diffs["policy_max_abs_diff"] < 1e-5 and diffs["open_loop_max_abs_state_diff"] == 0.0
+    assert diffs["closed_loop_max_abs_obs_diff"] < 1e-5
     ref = load_file(str(FIXTURE / "tiny_gait" / "reference.safetensors"))
     assert np.abs(ref["actions"]).max() > 0.05  # a policy that does something: the comparison can fail
     model = build_model(gait.robot_xml)
@@ -47,6 +48,21 @@ def test_exported_gait_replays_brax_and_playground(gait):
         for _ in range(gait.config.n_substeps):
             mujoco.mj_step(model, data)
         np.testing.assert_array_equal(np.concatenate([data.qpos, data.qvel]), ref["states"][k])
+
+
+def test_observations_are_built_as_playground_builds_them(gait):
+    """Rebuilt from the data of Playground's own closed loop, every observation equals the one its policy saw; the
+    check tells the last-action semantics apart (the action before the latest one, not the latest)."""
+    import mujoco
+    from safetensors.numpy import load_file
+
+    from more_plugins.quadruped.gait.publish import observation_diff
+
+    ref = load_file(str(FIXTURE / "tiny_gait" / "reference.safetensors"))
+    model = mujoco.MjModel.from_xml_string(gait.robot_xml)
+    assert observation_diff(gait, model, ref) < 1e-5
+    shifted = dict(ref, loop_action=np.roll(ref["loop_action"], -1, axis=0))  # as if the latest action were seen
+    assert observation_diff(gait, model, shifted) > 1e-2
 
 
 def test_a_changed_export_is_refused(tmp_path):

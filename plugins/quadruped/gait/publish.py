@@ -72,7 +72,7 @@ def observation_diff(gait, model, ref: dict) -> float:
     ctl = GaitController(gait, model, data)
     imu = model.site("imu").id
     worst = 0.0
-    for k in range(len(ref["loop_obs"])):
+    for k in range(1, len(ref["loop_obs"])):  # the reset's observation carries the reset's own random command
         data.qpos[:], data.qvel[:] = ref["loop_qpos"][k], ref["loop_qvel"][k]
         data.sensordata[:] = ref["loop_sensordata"][k]
         data.site_xmat[imu] = ref["loop_imu_xmat"][k].reshape(-1)
