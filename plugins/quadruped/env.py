@@ -131,7 +131,8 @@ class QuadrupedEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         mj, m, d = self._mj, self.model, self.data
-        start = G.sample_reset(self.split, 0 if seed is None else seed)
+        # reset(seed=s) is the split's start s; without a seed, the next start of the generator gym seeded
+        start = G.sample_reset(self.split, int(self.np_random.integers(2 ** 31)) if seed is None else seed)
         if options:
             for key in ("x", "y", "yaw"):
                 if key in options:

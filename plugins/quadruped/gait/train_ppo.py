@@ -198,7 +198,6 @@ def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: di
                 seconds: float | None = None, policy_layers=POLICY_LAYERS, value_layers=VALUE_LAYERS) -> dict:
     import functools
 
-    import jax
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
     from mujoco_playground import wrapper
@@ -260,7 +259,6 @@ def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: di
         print(f"wall-clock budget of {seconds:.0f} s spent; parameters saved at the last evaluation", flush=True)
     finally:
         curve.close()
-    del jax
     return json.loads((out / "params.json").read_text())
 
 
