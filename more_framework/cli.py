@@ -304,6 +304,9 @@ def tune(
     share: float = typer.Option(0.9, "--share", min=0.0, max=1.0, help="share (0 < share <= 1) of the way from the "
                                 "base's held-out redirect to the grid's largest a candidate must reach to be eligible"),
     draws: int = typer.Option(4, "--draws", min=1, help="noise draws per held-out window when scoring"),
+    score: str = typer.Option("windows", "--score", help="the redirect score R: windows (held-out undesired-mode "
+                              "windows' features) or initial (sampled chunks at the held-out initial states, the "
+                              "offline estimate that tracks closed-loop SR, docs/evaluation.md)"),
     record: str | None = typer.Option(None, "--record", help="also write the result to results/records/NAME.json"),
     overwrite_record: bool = typer.Option(False, "--overwrite-record", help="replace an existing record NAME"),
 ):
@@ -315,7 +318,7 @@ def tune(
     try:
         g = parse_grid(grid)
         _check_record(record, overwrite_record)
-        report = run_tune(spec, list(overrides or []), g, seeds=seeds, share=share, draws=draws)
+        report = run_tune(spec, list(overrides or []), g, seeds=seeds, share=share, draws=draws, score=score)
         _write_record(report, "tune", record, overwrite_record)
     except _errors() as e:
         _fail(e)

@@ -646,7 +646,10 @@ def tune_block() -> str:
         axes = list(rep["grid"])
         rule = rep["rule"]
         targets = [tuple(x["target"]) for x in rep["candidates"][0]["per_target"]]
-        head = ("| " + " | ".join(a.removeprefix("edit.") for a in axes) + " | held-out redirected, per target "
+        # the redirect score R the record's rule used (records before `--score` used the windows' view)
+        what = ("initial-state share in S" if rule.get("score", "windows") == "initial" else
+                "held-out redirected share")
+        head = ("| " + " | ".join(a.removeprefix("edit.") for a in axes) + f" | {what}, per target "
                 "| redirected, mean | retain loss vs base, mean | best edit step | eligible | chosen |")
         lines = [f"{rep['task']} ({rep['backbone']}, base {rep['base']}), training seed(s) "
                  f"{', '.join(map(str, rep['training_seeds']))}, {rep['editing_data']['val_windows']} held-out "
@@ -658,7 +661,7 @@ def tune_block() -> str:
             lines.append("| " + " | ".join(str(c["settings"][a]) for a in axes) + f" | {per} | "
                          f"{c['redirected']:.3f} | x{c['retain_ratio']:.3f} | {steps} | "
                          f"{'yes' if i in rule['eligible'] else 'no'} | {'**chosen**' if i == rep['chosen']['index'] else ''} |")
-        lines += ["", f"The base policy's held-out redirected share: {rule['redirected_base']:.3f} (targets "
+        lines += ["", f"The base policy's {what}: {rule['redirected_base']:.3f} (targets "
                   f"{', '.join('+'.join(t) for t in targets)}); eligible from {rule['redirect_threshold']:.3f} "
                   f"({100 * rule['share']:.0f} % of the way from it to the grid's largest). Chosen: "
                   f"`{' '.join(rep['chosen']['overrides'])}`. Command: `{rep['_command']}`; "

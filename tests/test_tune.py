@@ -143,6 +143,33 @@ def test_tune_writes_a_record_whose_choice_is_the_rule_on_its_scores_without_a_r
     assert code != 0 and "exists" in out
 
 
+def test_tune_can_score_the_redirect_at_the_initial_states(tiny_push_t_ws, tmp_path):
+    """``--score initial``: R is the share of sampled chunks at the held-out initial states put in S (a share of
+    16 draws per held-out episode), the windows' view kept beside it; the rule and the record say which."""
+    from test_sweep import TINY_EDIT
+
+    from more_framework.tune.run import run_tune
+
+    ws = tiny_push_t_ws
+    over = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, f"output_dir={tmp_path / 'out'}"]
+    root = Path(__file__).resolve().parent.parent
+    rep = run_tune(root / "specs/push_t.yaml", over, {"edit.gamma": [0, 0.5]}, score="initial")
+    assert rep["rule"]["score"] == "initial"
+    episodes = sum(rep["editing_data"]["val_episodes"].values())
+    for c in rep["candidates"]:
+        for x in c["per_target"]:
+            assert 0.0 <= x["redirected"] <= 1.0 and 0.0 <= x["redirected_windows"] <= 1.0
+            # a mean over the held-out episodes of shares of 16 draws each
+            k = x["redirected"] * episodes * 16
+            assert abs(k - round(k)) < 1e-6, x
+    # the base is scored with the same noise for every candidate
+    assert len({x["redirected_base"] for c in rep["candidates"] for x in c["per_target"]}) == 1
+    summaries = [summarise_candidate(c["per_target"]) for c in rep["candidates"]]
+    assert rep["chosen"]["index"] == choose(summaries, rep["rule"]["share"]).index
+    with pytest.raises(ValueError, match="unknown redirect score 'nope'; scores: windows, initial"):
+        run_tune(root / "specs/push_t.yaml", over, {"edit.gamma": [0]}, score="nope")
+
+
 def test_tune_refuses_a_bad_candidate_before_any_work(monkeypatch):
     from test_sweep import _cli
 

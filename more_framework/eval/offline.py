@@ -93,6 +93,27 @@ def initial_index(val, draws: int) -> torch.Tensor:
     return first.repeat_interleave(draws)
 
 
+def initial_share(policy, extractor, classifier, data, target: tuple[str, ...], seed: int = 0,
+                  draws: int = INITIAL_DRAWS) -> float | None:
+    """The initial-state view alone (what ``offline_scores(...)["initial"]`` reports as ``share``, as a fraction): the
+    share of ``draws`` draws at each held-out episode's first window that the classifier puts in S, averaged over the
+    episodes. Draws are sampled chunks where :func:`samples_chunks`, else window features. None without held-out
+    episodes."""
+    val = data.val
+    n_episodes = len(set(val.episode.tolist()))
+    if not n_episodes:
+        return None
+    in_s = target_mask([data.modes.index(m) for m in target], len(data.modes))
+    was = policy.training
+    policy.eval()
+    try:
+        p = _probs(policy, extractor, classifier, val, seed, 1, samples_chunks(policy, extractor),
+                   index=initial_index(val, draws))
+    finally:
+        policy.train(was)
+    return float((p[:, in_s].sum(-1) >= 0.5).float().reshape(n_episodes, draws).mean(1).mean())
+
+
 def _side(policy, extractor, classifier, data, seed: int, draws: int, sampled: bool, initial_draws: int) -> dict:
     was = policy.training
     policy.eval()

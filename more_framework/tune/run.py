@@ -19,6 +19,7 @@ import yaml
 
 from ..data.editing import EditingData
 from ..engine import load_editing_data, load_policies, loaded_checkpoints
+from ..eval.offline import initial_share
 from ..method.held_out import held_out_scores
 from ..method.more import edit_policy, fit_mode_classifier
 from ..progress import console
@@ -100,9 +101,18 @@ def _check_anchor(base, data: EditingData, specs: list) -> None:
         raise ValueError(f"edit.anchor > 0 in the grid: {e}") from None
 
 
+#: the redirect scores R the rule can use: ``windows`` (the held-out undesired-mode windows' features under the edited
+#: policy, :mod:`more_framework.method.held_out`) or ``initial`` (the share of sampled chunks at the held-out episodes'
+#: initial states put in S, :func:`more_framework.eval.offline.initial_share`: the offline estimate that tracked
+#: closed-loop SR on Push-T and Push-Wall, docs/evaluation.md)
+SCORES = ("windows", "initial")
+
+
 def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds: list[int] | None = None,
-             share: float = SHARE, draws: int = 4) -> dict:
+             share: float = SHARE, draws: int = 4, score: str = "windows") -> dict:
     """Run every candidate and choose; returns the tune report (see the module docstring)."""
+    if score not in SCORES:
+        raise ValueError(f"unknown redirect score {score!r}; scores: {', '.join(SCORES)}")
     spec, specs, points = candidate_specs(path, overrides, grid)
     seeds = list(spec.eval.training_seeds[:1]) if seeds is None else list(seeds)
     if not seeds:
@@ -133,6 +143,12 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
                     res = edit_policy(base, r.extractor, clf.classifier, data, target, cs.edit, seed=seed)
                     sc = held_out_scores(res.policy, base, r.extractor, clf.classifier, data, target,
                                          seed=SCORE_SEED + seed, draws=draws)
+                    if score == "initial":  # R from the initial states; the windows' view is kept beside it
+                        sc["redirected_windows"], sc["redirected_windows_base"] = sc["redirected"], \
+                            sc["redirected_base"]
+                        sc["redirected"], sc["redirected_base"] = (
+                            initial_share(p, r.extractor, clf.classifier, data, target, seed=SCORE_SEED + seed)
+                            for p in (res.policy, base))
                     rows[i].append({"target": list(target), "training_seed": seed, "best_step": res.best_step,
                                     "steps_run": res.steps_run, "edit_wall_s": res.wall_s, **sc})
                     console.print(f"  {_label(point)} -> {'+'.join(target)} (seed {seed}): redirected "
@@ -147,7 +163,8 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
     return {
         "name": spec.name, "task": r.task.name, "backbone": r.backbone.name, "base": r.base_ref,
         "grid": grid, "training_seeds": seeds, "draws": draws,
-        "rule": {"share": share, "redirect_threshold": choice.threshold, "redirected_base": choice.redirect_base,
+        "rule": {"score": score, "share": share, "redirect_threshold": choice.threshold,
+                 "redirected_base": choice.redirect_base,
                  "eligible": list(choice.eligible)},
         "candidates": [{"settings": p, **s, "per_target": x} for p, s, x in zip(points, summaries, rows)],
         "chosen": {"index": choice.index, "settings": chosen,

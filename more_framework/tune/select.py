@@ -5,7 +5,9 @@ Fixed before any candidate is run (docs/method.md, "Choosing gamma and the ancho
 1. **Redirect enough.** A candidate's redirect score R is the share of held-out undesired-mode windows that the
    frozen classifier places in the desired set under the edited policy, averaged over targets and training seeds;
    R0 is the base policy's. Eligible are the candidates with ``R >= R0 + share * (max R - R0)``: at least
-   ``share`` (0.9) of the largest redirect any candidate of the grid reaches.
+   ``share`` (0.9) of the largest redirect any candidate of the grid reaches. (``more tune --score initial`` takes
+   R instead from the sampled chunks at the held-out episodes' initial states: the offline estimate that tracked
+   closed-loop SR, docs/evaluation.md. The rule is the same.)
 2. **Keep the most competence.** Among them, the lowest competence proxy C: the held-out retain loss (the
    backbone's BC loss on held-out desired-mode windows) of the edited policy over the base's, averaged alike.
 3. A tie goes to the candidate listed first in the grid.
