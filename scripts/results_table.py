@@ -816,8 +816,7 @@ def gait_block() -> str:
     for e in entries:
         p = e.provenance
         tr = p["training"]
-        chunks = ", ".join(f"{c['chunk']}: {(c['code'].get('git_commit') or '?')[:7]}"
-                           f"{' (dirty tree)' if c['code'].get('git_dirty') else ''}" for c in tr["chunks"])
+        chunks = _chunk_codes(tr["chunks"])
         out += [f"**`{e.ref}`**: {tr['env_steps'] / 1e6:.1f} M environment steps in {tr['wall_s'] / 3600:.2f} h of "
                 f"training on {p['environment'].get('cpus', '?')} CPU cores ({len(tr['chunks'])} chunk(s); code at each "
                 f"chunk's start: {chunks}); published by code {(p['code'].get('git_commit') or '?')[:7]}"
@@ -828,6 +827,12 @@ def gait_block() -> str:
 
 
 GAIT_TRAINING = ROOT / "results" / "training" / "go1_gait"
+
+
+def _chunk_codes(chunks: list[dict]) -> str:
+    """``1: abc1234, 2: def5678 (dirty tree)``: the code each training chunk started on."""
+    return ", ".join(f"{c['chunk']}: {(c['code'].get('git_commit') or '?')[:7]}"
+                     f"{' (dirty tree)' if c['code'].get('git_dirty') else ''}" for c in chunks)
 
 
 def _tracking_rows(tracking: dict) -> list[str]:
@@ -849,8 +854,7 @@ def _gait_training_lines() -> list[str]:
     params = json.loads((GAIT_TRAINING / "params.json").read_text())
     chunks = [json.loads(x) for x in (GAIT_TRAINING / "chunks.jsonl").read_text().splitlines() if x.strip()]
     curve = [json.loads(x) for x in (GAIT_TRAINING / "curve.jsonl").read_text().splitlines() if x.strip()]
-    code = ", ".join(f"{c['chunk']}: {(c['code'].get('git_commit') or '?')[:7]}"
-                     f"{' (dirty tree)' if c['code'].get('git_dirty') else ''}" for c in chunks)
+    code = _chunk_codes(chunks)
     out = [f"**Training state** (`results/training/go1_gait/`): {params['env_steps'] / 1e6:.1f} M environment steps "
            f"in {params['wall_s'] / 3600:.2f} h, {params['chunks']} chunk(s) (code at each chunk's start: {code})."]
     for f in sorted(GAIT_TRAINING.glob("tracking_*.json")):

@@ -47,12 +47,12 @@ class DiffusionPolicyBackbone(Backbone):
     def export(self, policy: DiffusionPolicy, source, directory, fmt: str, **options) -> list[str]:
         """``lerobot``: LeRobot's ``diffusion`` checkpoint (option ``state_dims``: how many observation entries are
         ``observation.state``; the rest become ``observation.environment_state``)."""
-        from more_plugins.lerobot_diffusion.export import ExportError, export_diffusion_policy, export_problems
+        from more_plugins.lerobot_diffusion.export import ExportError, export_diffusion_policy
 
-        problems = export_problems(policy.config, options)
-        if problems:
-            raise ExportError(problems[0])
-        return export_diffusion_policy(policy, directory, int(options["state_dims"]))
+        unknown = sorted(set(options) - {"state_dims"})
+        if unknown:
+            raise ExportError(f"unknown export options {unknown}; diffusion_policy takes state_dims")
+        return export_diffusion_policy(policy, directory, options.get("state_dims"))
 
     def check_export(self, source, fmt: str, options: dict[str, str]) -> list[str]:
         """The export's problems from the entry's ``config.json`` alone (before its weights are loaded)."""

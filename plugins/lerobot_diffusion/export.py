@@ -81,10 +81,8 @@ def export_problems(cfg, options: dict) -> list[str]:
 
 
 def lerobot_config(cfg, state_dims: int) -> dict:
-    """LeRobot's ``DiffusionConfig`` (as ``config.json``) for our :class:`DiffusionPolicyConfig` ``cfg``."""
-    problems = export_problems(cfg, {"state_dims": state_dims})
-    if problems:
-        raise ExportError(problems[0])
+    """LeRobot's ``DiffusionConfig`` (as ``config.json``) for our :class:`DiffusionPolicyConfig` ``cfg`` (which
+    :func:`export_problems` found nothing wrong with)."""
     feat = lambda kind, n: {"type": kind, "shape": [int(n)]}  # noqa: E731
     return {
         "type": "diffusion", "n_obs_steps": cfg.n_obs_steps,
@@ -113,14 +111,15 @@ def export_diffusion_policy(policy, directory: Path, state_dims: int | None = No
     problems = export_problems(cfg, {} if state_dims is None else {"state_dims": state_dims})
     if problems:
         raise ExportError(problems[0])
-    lcfg = lerobot_config(cfg, int(state_dims))
+    state_dims = int(state_dims)
+    lcfg = lerobot_config(cfg, state_dims)
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "config.json").write_text(json.dumps(lcfg, indent=4))
     weights = {io.lerobot_key("model." + k): v.detach().cpu().float().contiguous()
                for k, v in policy.model.state_dict().items()}
     save_file(weights, str(directory / io.WEIGHTS), metadata={"format": "pt"})
     lo, hi = policy.obs_normalizer.low, policy.obs_normalizer.high
-    s = int(state_dims)
+    s = state_dims
     stats = {"observation.state": {"min": lo[:s], "max": hi[:s]},
              "observation.environment_state": {"min": lo[s:], "max": hi[s:]},
              "action": {"min": policy.action_normalizer.low, "max": policy.action_normalizer.high}}

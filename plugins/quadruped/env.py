@@ -106,8 +106,7 @@ class QuadrupedEnv(gym.Env):
         self._trunk = m.body("trunk").id
         self._goal_mocap = m.body_mocapid[m.body("goal").id]
         self._pillar = m.geom("pillar").id
-        robot = {self._trunk} | {b for b in range(m.nbody) if self._is_below(b, self._trunk)}
-        self._robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot]
+        self._robot_geoms = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == self._trunk]
         self._home = np.asarray(m.keyframe("home").qpos, float)
         self._renderer = None
         self._view_renderer = None
@@ -119,13 +118,6 @@ class QuadrupedEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self._goal = np.array([G.GOAL_X, 0.0])
         self._t = 0
-
-    def _is_below(self, body: int, ancestor: int) -> bool:
-        while body > 0:
-            if body == ancestor:
-                return True
-            body = int(self.model.body_parentid[body])
-        return False
 
     # ------------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):

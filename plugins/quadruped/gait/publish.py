@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .controller import GAIT_FILES, load_gait
+from .export import replay
 from .tracking import tracking_report
 
 EXPORT_FILES = (*GAIT_FILES, "reference.safetensors", "export_check.json")
@@ -42,17 +43,8 @@ def check_export(export: Path) -> dict:
     ref = load_file(str(export / "reference.safetensors"))
     policy_diff = float(np.max(np.abs(gait.policy(ref["obs"]) - ref["actions"])))
     model = mujoco.MjModel.from_xml_string(gait.robot_xml)
-    data = mujoco.MjData(model)
-    data.qpos[:] = ref["qpos0"]
-    data.ctrl[:] = ref["qpos0"][7:]
-    mujoco.mj_forward(model, data)
-    states = []
-    for ctrl in ref["ctrls"]:
-        data.ctrl[:] = ctrl
-        for _ in range(gait.config.n_substeps):
-            mujoco.mj_step(model, data)
-        states.append(np.concatenate([data.qpos, data.qvel]))
-    state_diff = float(np.max(np.abs(np.array(states) - ref["states"])))
+    states = replay(model, ref["ctrls"], ref["qpos0"], gait.config.n_substeps)
+    state_diff = float(np.max(np.abs(states - ref["states"])))
     obs_diff = observation_diff(gait, model, ref)
     if policy_diff > POLICY_TOL or state_diff > 1e-9 or obs_diff > OBS_TOL:
         raise SystemExit(f"{export}: the export does not replay its references (policy {policy_diff:.3g}, "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..env import MIN_UP_Z, TRUNK_MIN_Z
 from .controller import Gait, GaitController
 
 WARMUP_S = 1.0
@@ -48,8 +49,7 @@ def track(gait: Gait, command: np.ndarray) -> dict:
     fell = False
     for k in range(int(round((WARMUP_S + MEASURE_S) / dt))):
         ctl.step(command)
-        up_z = data.xmat[trunk].reshape(3, 3)[2, 2]
-        if data.xpos[trunk][2] < 0.15 or up_z < 0.5:
+        if data.xpos[trunk][2] < TRUNK_MIN_Z or data.xmat[trunk].reshape(3, 3)[2, 2] < MIN_UP_Z:
             fell = True
             break
         if k * dt >= WARMUP_S:

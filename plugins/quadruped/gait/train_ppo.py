@@ -202,6 +202,8 @@ def train_chunk(out: Path, steps: int, evals: int, seed: int, command_a, ppo: di
     from brax.training.agents.ppo import train as ppo_train
     from mujoco_playground import wrapper
 
+    if out.is_dir() and any(out.iterdir()) and not (out / "train.json").is_file():
+        raise SystemExit(f"{out} holds files but no train.json: not a train_ppo run; give a new or empty directory")
     out.mkdir(parents=True, exist_ok=True)
     settings = {"env": ENV_NAME, "command_a": list(command_a), "ppo": ppo,
                 "policy_layers": list(policy_layers), "value_layers": list(value_layers)}
