@@ -155,7 +155,14 @@ def _check_task_options(spec: EditSpec, task: Task, source: str) -> None:
 
 
 def _check_splits(spec: EditSpec, task: Task, source: str) -> None:
-    """Every reset split the spec names is one the task declares (a task that declares none is not checked)."""
+    """Every reset split the spec names is one the task declares (a task that declares none is not checked), and
+    the anchor's rollouts (``edit.anchor_rollouts``) start from none of the evaluation's splits."""
+    anchor = getattr(getattr(spec, "edit", None), "anchor_rollouts", None)
+    evaluated = [spec.eval.split] + ([spec.eval.robustness.split] if spec.eval.robustness is not None else [])
+    if anchor is not None and anchor.split in evaluated:
+        raise SpecError(source, [f"edit.anchor_rollouts.split: {anchor.split!r} is a split the evaluation uses "
+                                 f"({', '.join(evaluated)}); the anchor's rollouts must start elsewhere (the "
+                                 "demonstrations' split, 'demo', where the task has one)"])
     known = getattr(task, "splits", None)
     if not known:
         return
@@ -164,6 +171,8 @@ def _check_splits(spec: EditSpec, task: Task, source: str) -> None:
         named.append(("eval.robustness.split", spec.eval.robustness.split))
     if getattr(spec.data, "source", None) == "rollouts":
         named.append(("data.split", spec.data.split))
+    if anchor is not None:
+        named.append(("edit.anchor_rollouts.split", anchor.split))
     bad = [f"{field}: task {task.name!r} has no reset split {value!r}; its splits: {', '.join(known)}"
            for field, value in named if value not in known]
     if bad:
@@ -368,6 +377,9 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
     extractor = _plugin(registry, "feature_extractor", spec.features.name, spec.features.options,
                         "features.name", source)
     labeler = _plugin(registry, "labeler", spec.labeler.name, spec.labeler.options, "labeler.name", source)
+    anchor = getattr(getattr(spec, "edit", None), "anchor_rollouts", None)
+    if anchor is not None and anchor.labeler is not None:  # the MoRE method creates it; refused here, before work
+        _plugin(registry, "labeler", anchor.labeler, {}, "edit.anchor_rollouts.labeler", source)
     method = create_method(registry, backbone.name, spec.method.name, spec.method.options, source)
     if backbone.name not in extractor.supported_backbones:
         raise SpecError(source, [

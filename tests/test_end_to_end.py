@@ -251,3 +251,45 @@ def test_a_reset_split_the_task_does_not_have_is_refused_naming_the_field():
     with pytest.raises(SpecError, match=r"eval.robustness.split: task 'push_t' has no reset split 'eval_wider'; "
                                         r"its splits: eval, eval_wide, demo"):
         resolve_spec(spec)
+
+
+def test_the_anchors_rollouts_are_refused_on_an_evaluation_split_or_without_an_anchor():
+    from more_framework.resolve import resolve_spec
+    from more_framework.spec.loader import SpecError
+
+    spec = load_spec(ROOT / "specs/push_t.yaml", ["edit.anchor=1", "edit.anchor_rollouts={split: eval_wide}"])
+    with pytest.raises(SpecError, match=r"edit.anchor_rollouts.split: 'eval_wide' is a split the evaluation uses"):
+        resolve_spec(spec)
+    spec = load_spec(ROOT / "specs/push_t.yaml", ["edit.anchor=1", "edit.anchor_rollouts={split: demo_wide}"])
+    with pytest.raises(SpecError, match=r"edit.anchor_rollouts.split: task 'push_t' has no reset split 'demo_wide'"):
+        resolve_spec(spec)
+    with pytest.raises(SpecError, match=r"edit.anchor_rollouts sets where the anchor is computed; it needs "
+                                        r"edit.anchor > 0"):
+        load_spec(ROOT / "specs/push_t.yaml", ["edit.anchor_rollouts={count: 10}"])
+    spec = load_spec(ROOT / "specs/push_t.yaml", ["edit.anchor=1", "edit.anchor_rollouts={count: 10}"])
+    assert resolve_spec(spec).spec.edit.anchor_rollouts.split == "demo"
+
+
+def test_the_anchor_on_the_bases_rollouts_runs_through_the_engine(tiny_push_t_ws, tmp_path):
+    """edit.anchor_rollouts end to end: the base's rollouts from the demonstrations' split are collected once per
+    training seed, labeled by the labeler named there (the spec's own, annotation, labels no rollout), reported,
+    and the anchor term is in the edit's history; an unknown labeler is refused before any work."""
+    from test_sweep import TINY_EDIT
+
+    from more_framework.resolve import resolve_spec
+    from more_framework.spec.loader import SpecError
+
+    ws = tiny_push_t_ws
+    over = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, f"output_dir={tmp_path / 'out'}",
+            "edit.anchor=1", "edit.anchor_rollouts={count: 6, only_successful: false, labeler: geometry}",
+            "targets=[[right]]"]  # the tiny base's rollouts (these seeds) go round on the right
+    with pytest.raises(SpecError, match=r"edit.anchor_rollouts.labeler: .*'nope'.*annotation"):
+        resolve_spec(load_spec(ROOT / "specs/push_t.yaml", over + ["edit.anchor_rollouts.labeler=nope"]))
+    res = run_spec(load_spec(ROOT / "specs/push_t.yaml", over))
+    rep = json.loads(res.report_json.read_text())
+    a = rep["prepare"]["0"]["anchor_rollouts"]
+    assert a["source"] == "rollouts" and 0 < sum(a["episodes"].values()) <= 6 and a["fingerprint"]
+    assert a["train_windows"] > 0
+    hist = rep["targets"][0]["edited"]["per_seed"][0]["edit"]["history"]
+    assert all("anchor" in h for h in hist[1:]) and "val_anchor" in hist[0]
+    assert "base rollouts from split 'demo'" in res.report_md.read_text()

@@ -110,3 +110,38 @@ def test_the_anchor_keeps_desired_mode_predictions_near_the_base_and_trades_off_
                                                          generator=torch.Generator().manual_seed(5)).mean())
     assert up[0.0] > 0.85 and up[1.0] > 0.85 and drift[1.0] < drift[0.0]
     assert up[10.0] < up[1.0]
+
+
+def shifted_windows(n, seed, offset):
+    """Mode-0 (up) windows of the toy at states the editing data never has (``offset`` added to every state)."""
+    w = make_windows(n, seed)
+    w = w.subset(w.mode == 0)
+    return Windows({"state": w.obs["state"] + offset}, w.action, w.episode, w.step, w.mode)
+
+
+def test_anchor_windows_keep_the_policy_near_the_base_where_they_are(bimodal_policy):
+    """edit.anchor_rollouts: the anchor computed on windows at other states (as the base's rollouts from wider
+    starts give) keeps the edited policy's predictions there nearer the base's than the anchor on the editing
+    data's desired windows does, and the edit still reaches the target mode on the editing data's states."""
+    fx = DPActionReconstruction()
+    tr, va = make_windows(1024, 1), make_windows(256, 2)
+    x, y = cache_features(fx, bimodal_policy, tr, draws=2, seed=0)
+    xv, yv = cache_features(fx, bimodal_policy, va, draws=2, seed=1)
+    clf = train_classifier(x, y, xv, yv, 2, max_epochs=15, seed=0)
+    des = lambda w: w.subset(w.mode == 0)  # noqa: E731
+    und = lambda w: w.subset(w.mode != 0)  # noqa: E731
+    a_tr, a_va, probe = shifted_windows(1024, 3, 1.5), shifted_windows(256, 4, 1.5), shifted_windows(256, 5, 1.5)
+    s = EditSettings(gamma=0.05, tau=0.5, steps=120, lr=1e-3, batch_size=128, val_every=20, anchor=1.0)
+    drift, up = {}, {}
+    for name, aw in (("demos", None), ("shifted", (a_tr, a_va))):
+        res = run_edit(bimodal_policy, fx, clf.classifier, des(tr), und(tr), des(va), und(va), target_mask([0], 2),
+                       s, seed=0, anchor_windows=aw)
+        up[name] = up_fraction(res.policy)
+        with torch.no_grad():
+            drift[name] = float(res.policy.anchor_loss(probe.batch(torch.arange(len(probe))), bimodal_policy,
+                                                       generator=torch.Generator().manual_seed(5)).mean())
+    assert up["shifted"] > 0.85
+    assert drift["shifted"] < 0.5 * drift["demos"]
+    with pytest.raises(ValueError, match="anchor windows need edit.anchor"):
+        run_edit(bimodal_policy, fx, clf.classifier, des(tr), und(tr), des(va), und(va), target_mask([0], 2),
+                 EditSettings(steps=2, anchor=0.0), seed=0, anchor_windows=(a_tr, a_va))

@@ -75,9 +75,10 @@ def _split(labels: list[str], val_fraction: float, seed: int) -> tuple[list[int]
 
 
 def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, modes: list[str],
-                       seed: int = 0, dataset_path=None) -> EditingData:
+                       seed: int = 0, dataset_path=None, min_modes: int = 2) -> EditingData:
     """Collect (or read), label, filter, split and window the editing data of a spec's ``data`` section
-    (``dataset_path``: where its dataset directory or LeRobotDataset root was found)."""
+    (``dataset_path``: where its dataset directory or LeRobotDataset root was found). It must hold episodes of
+    ``min_modes`` modes at least (the classifier needs two)."""
     source_summary = None
     if data_spec.source == "demos":
         episodes, meta = load_episodes(dataset_path)
@@ -105,9 +106,10 @@ def build_editing_data(task: Task, labeler: Labeler, policy: Policy, data_spec, 
     kept, dropped = _select(episodes, labels, modes, data_spec.only_successful, per_mode)
     episodes = [episodes[i] for i in kept]
     labels = [labels[i] for i in kept]
-    if len(set(labels)) < 2:
-        raise ValueError(f"the editing data has episodes of {sorted(set(labels))} only; MoRE needs at least two "
-                         f"modes to train its classifier (dropped: {dropped})")
+    if len(set(labels)) < min_modes:
+        need = "MoRE needs at least two modes to train its classifier" if min_modes == 2 else \
+            f"at least {min_modes} mode(s) are needed"
+        raise ValueError(f"the editing data has episodes of {sorted(set(labels))} only; {need} (dropped: {dropped})")
     train_eps, val_eps = _split(labels, data_spec.val_fraction, seed)
     mode_idx = [modes.index(m) for m in labels]
 

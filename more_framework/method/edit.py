@@ -48,9 +48,10 @@ class EditResult:
 
 def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
                        des: dict | None, undes: dict | None, in_target: torch.Tensor, s: EditSettings,
-                       generator: torch.Generator | None = None, reference: Policy | None = None) -> ObjectiveTerms:
+                       generator: torch.Generator | None = None, reference: Policy | None = None,
+                       anchor_batch: dict | None = None) -> ObjectiveTerms:
     """The MoRE objective on one desired batch and one undesired batch (plus, with ``s.anchor``, the anchor to
-    the frozen ``reference`` policy on the desired batch)."""
+    the frozen ``reference`` policy on ``anchor_batch``, the desired batch when none is given)."""
     retain = red = gate = None
     if s.retain and des is not None:
         retain = policy.bc_loss(des, generator=generator)
@@ -62,10 +63,11 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
         raise ValueError("the edit has no samples: no desired-mode data for retain and no undesired-mode data "
                          "for redirect")
     terms = more_objective(retain, red, gate, s.gamma)
-    if s.anchor and des is not None:
+    on = des if anchor_batch is None else anchor_batch
+    if s.anchor and on is not None:
         if reference is None:
             raise ValueError("edit.anchor needs the base policy to anchor to")
-        terms.anchor = policy.anchor_loss(des, reference, generator=generator).mean()
+        terms.anchor = policy.anchor_loss(on, reference, generator=generator).mean()
         terms.total = terms.total + s.anchor * terms.anchor
     return terms
 
@@ -73,8 +75,12 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
 def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
              des_train: Windows, undes_train: Windows, des_val: Windows, undes_val: Windows,
              in_target: torch.Tensor, settings: EditSettings, seed: int = 0,
-             description: str = "MoRE edit") -> EditResult:
+             description: str = "MoRE edit", anchor_windows: tuple[Windows, Windows] | None = None) -> EditResult:
+    """The edit; ``anchor_windows`` (train, held-out), where given, are what the anchor is computed on instead of
+    the desired-mode windows (``edit.anchor_rollouts``)."""
     s = settings
+    if anchor_windows is not None and not (s.anchor and len(anchor_windows[0])):
+        raise ValueError("anchor windows need edit.anchor > 0 and at least one training window")
     policy = copy.deepcopy(base)
     policy.train()
     editable = {id(p) for p in policy.editable_parameters()}
@@ -94,13 +100,18 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     # selection criterion is comparable across steps whatever the backbone draws
     vdes = des_val.batch(torch.arange(len(des_val))) if len(des_val) else None
     vund = undes_val.batch(torch.arange(len(undes_val))) if len(undes_val) else None
+    a_train, a_val = anchor_windows if anchor_windows is not None else (None, None)
+    vanc = a_val.batch(torch.arange(len(a_val))) if a_val is not None and len(a_val) else None
 
     def train_step(step: int):
         des = des_train.batch(torch.randint(0, len(des_train), (s.batch_size,), generator=gen)) \
             if len(des_train) else None
         und = undes_train.batch(torch.randint(0, len(undes_train), (s.batch_size,), generator=gen)) \
             if len(undes_train) else None
-        t = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen, reference=base)
+        anc = a_train.batch(torch.randint(0, len(a_train), (s.batch_size,), generator=gen)) \
+            if a_train is not None else None
+        t = objective_on_batch(policy, extractor, classifier, des, und, in_target, s, generator=gen, reference=base,
+                               anchor_batch=anc)
         extras = {"retain": t.retain, "redirect": t.redirect, "gate": t.gate_fraction}
         return t.total, ({**extras, "anchor": t.anchor} if t.anchor is not None else extras)
 
@@ -108,7 +119,8 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
         policy.eval()
         with torch.no_grad():
             v = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
-                                   generator=torch.Generator().manual_seed(10_000 + seed), reference=base)
+                                   generator=torch.Generator().manual_seed(10_000 + seed), reference=base,
+                                   anchor_batch=vanc)
         policy.train()
         extras = {"val_retain": float(v.retain), "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}
         return float(v.total), ({**extras, "val_anchor": float(v.anchor)} if v.anchor is not None else extras)

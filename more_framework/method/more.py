@@ -39,8 +39,17 @@ def fit_mode_classifier(extractor: FeatureExtractor, base: Policy, data: Editing
 
 
 def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module, data: EditingData,
-                target: tuple[str, ...], cfg, seed: int) -> EditResult:
-    """The gated edit toward desired set ``target``."""
+                target: tuple[str, ...], cfg, seed: int, anchor_data: EditingData | None = None) -> EditResult:
+    """The gated edit toward desired set ``target``; with ``anchor_data`` (:func:`anchor_rollouts`) the anchor is
+    computed on its desired-mode windows."""
+    anchor_windows = None
+    if anchor_data is not None:
+        a_tr, a_va = anchor_data.split_by_target(target, "train")[0], anchor_data.split_by_target(target, "val")[0]
+        if not len(a_tr):
+            raise ValueError(f"edit.anchor_rollouts: none of the base policy's kept rollouts is in {list(target)} "
+                             f"(modes {anchor_data.summary['episodes']}); more rollouts, or a split where the "
+                             "base uses that mode")
+        anchor_windows = (a_tr, a_va)
     des_tr, und_tr = data.split_by_target(target, "train")
     des_va, und_va = data.split_by_target(target, "val")
     in_target = target_mask([data.modes.index(m) for m in target], len(data.modes))
@@ -49,4 +58,15 @@ def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.
                             retain=cfg.retain, redirect=cfg.redirect, ema=cfg.ema,
                             patience=cfg.patience, anchor=cfg.anchor)
     return run_edit(base, extractor, classifier, des_tr, und_tr, des_va, und_va, in_target, settings, seed=seed,
-                    description=f"MoRE edit -> {'+'.join(target)} (seed {seed})")
+                    description=f"MoRE edit -> {'+'.join(target)} (seed {seed})", anchor_windows=anchor_windows)
+
+
+def anchor_rollouts(task, labeler, base: Policy, cfg, modes: list[str], seed: int) -> EditingData:
+    """The base policy's closed-loop rollouts of ``edit.anchor_rollouts`` (``cfg``), labeled, filtered, split and
+    windowed as editing data is (:func:`~more_framework.data.editing.build_editing_data`)."""
+    from ..data.editing import build_editing_data
+    from ..spec.schema import RolloutData
+
+    spec = RolloutData(source="rollouts", count=cfg.count, seed_start=cfg.seed_start, split=cfg.split,
+                       only_successful=cfg.only_successful, val_fraction=cfg.val_fraction)
+    return build_editing_data(task, labeler, base, spec, list(modes), seed=seed, min_modes=1)

@@ -58,6 +58,7 @@ _LAZY = {
     "FineTuneResult": "more_framework.training.fine_tune",
     "fit_mode_classifier": "more_framework.method.more",
     "edit_policy": "more_framework.method.more",
+    "anchor_rollouts": "more_framework.method.more",
     # the zoo, for plugins that ship their own components there (the quadruped task's gait) and publish them with
     # provenance written by code
     "ZooStore": "more_framework.zoo.store",

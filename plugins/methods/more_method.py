@@ -11,6 +11,7 @@ from more_framework.plugin_api import (
     MethodContext,
     MethodOutput,
     Policy,
+    anchor_rollouts,
     console,
     edit_policy,
     fit_mode_classifier,
@@ -36,6 +37,7 @@ class MoREMethod(EditMethod):
     def __init__(self, **options):
         super().__init__(**options)
         self._classifiers: dict[int, object] = {}
+        self._anchor_data: dict[int, object] = {}
 
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
         edit = ctx.section("edit", EditSection)
@@ -46,13 +48,23 @@ class MoREMethod(EditMethod):
         clf = fit_mode_classifier(ctx.extractor, ctx.base, ctx.data, cfg, seed=seed)
         self._classifiers[seed] = clf
         console.print(f"classifier (seed {seed}): held-out accuracy {100 * clf.val_accuracy:.1f}%")
-        return {"classifier": {"val_accuracy": clf.val_accuracy, "val_loss": clf.val_loss,
-                               "train_accuracy": clf.train_accuracy, "best_epoch": clf.best_epoch}}
+        out = {"classifier": {"val_accuracy": clf.val_accuracy, "val_loss": clf.val_loss,
+                              "train_accuracy": clf.train_accuracy, "best_epoch": clf.best_epoch}}
+        if edit.anchor_rollouts is not None:
+            ar = edit.anchor_rollouts
+            labeler = ctx.resolved.labeler if ar.labeler is None else ctx.registry.create("labeler", ar.labeler)
+            a = anchor_rollouts(ctx.task, labeler, ctx.base, ar, list(ctx.data.modes), seed=seed)
+            self._anchor_data[seed] = a
+            console.print(f"anchor rollouts (seed {seed}): {a.summary['episodes']} kept, "
+                          f"{a.summary['train_windows']} + {a.summary['val_windows']} windows")
+            out["anchor_rollouts"] = {**a.summary, "fingerprint": a.fingerprint}
+        return out
 
     def apply(self, ctx: MethodContext, target: tuple[str, ...], seed: int) -> MethodOutput:
         clf = self._classifiers[seed]
         cfg = ctx.section("edit", EditSection)
-        res = edit_policy(ctx.base, ctx.extractor, clf.classifier, ctx.data, target, cfg, seed=seed)
+        res = edit_policy(ctx.base, ctx.extractor, clf.classifier, ctx.data, target, cfg, seed=seed,
+                          anchor_data=self._anchor_data.get(seed))
         return MethodOutput(res.policy, {"best_step": res.best_step, "best_val_loss": res.best_val_loss,
                                          "steps_run": res.steps_run, "history": res.history}, res.wall_s)
 
@@ -71,7 +83,9 @@ class MoREMethod(EditMethod):
         e = report.settings.get("edit") or EditSection().model_dump()
         L = ["## Classifier and edit", "",
              f"Edit: gamma={e['gamma']}, tau={e['tau']}, steps={e['steps']}, lr={e['lr']}, retain={e['retain']}, "
-             f"redirect={e['redirect']}" + (f", anchor to the base={e['anchor']}" if e.get("anchor") else "") + ".", "",
+             f"redirect={e['redirect']}" + (f", anchor to the base={e['anchor']}" if e.get("anchor") else "")
+             + (f" on desired-mode windows of {e['anchor_rollouts']['count']} base rollouts from split "
+                f"{e['anchor_rollouts']['split']!r}" if e.get("anchor_rollouts") else "") + ".", "",
              "| training seed | classifier held-out acc | target | best edit step | held-out loss | edit wall s |",
              "|---|---|---|---|---|---|"]
         for t in report.targets:

@@ -26,6 +26,24 @@ class ClassifierSection(_Strict):
     feature_draws: int = Field(default=4, ge=1, description="cached (diffusion step, noise) draws per window")
 
 
+class AnchorRollouts(_Strict):
+    """Closed-loop rollouts of the base policy whose desired-mode windows the anchor is computed on, instead of
+    the editing demonstrations' (beyond the paper, docs/method.md): the states the base visits from the task's
+    ``split`` starts, labeled by the spec's labeler. Never the evaluation's split or its reset seeds."""
+
+    count: int = Field(default=100, ge=2, description="rollouts of the base policy")
+    split: str = Field(default="demo", min_length=1, description="the task's reset split they start from (the "
+                       "demonstrations' by default; the evaluation's splits are refused)")
+    seed_start: int = Field(default=400_000, ge=0, description="their reset seeds (disjoint from the evaluation's "
+                            "and from data.seed_start's)")
+    only_successful: bool = Field(default=True, description="keep only the rollouts that succeeded")
+    labeler: str | None = Field(default=None, min_length=1, description="the labeler plugin that gives the "
+                                "rollouts their modes (none: the spec's; a labeler that reads recorded "
+                                "annotations, such as annotation, labels no rollout: use geometry)")
+    val_fraction: float = Field(default=0.2, gt=0, lt=1, description="held-out share (the anchor's part of the "
+                                "held-out editing loss)")
+
+
 class EditSection(_Strict):
     """The gated edit: retain on desired-mode samples + gamma x subset redirect on gated undesired ones."""
 
@@ -45,6 +63,9 @@ class EditSection(_Strict):
                           "samples (the backbone's anchor_loss: for Diffusion Policy the squared difference of the "
                           "predicted noise, a bound on the KL between the reverse processes); 0: off, the paper's "
                           "objective. Beyond the paper (docs/method.md)")
+    anchor_rollouts: AnchorRollouts | None = Field(
+        default=None, description="compute the anchor on desired-mode windows of the base policy's own rollouts "
+        "from wider starts instead of the demonstrations' (needs anchor > 0); none: the demonstrations'")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
 
@@ -52,6 +73,9 @@ class EditSection(_Strict):
     def _some_loss(self):
         if not (self.retain or self.redirect):
             raise ValueError("at least one of edit.retain and edit.redirect must be true")
+        if self.anchor_rollouts is not None and not self.anchor:
+            raise ValueError("edit.anchor_rollouts sets where the anchor is computed; it needs edit.anchor > 0 "
+                             f"(got {self.anchor})")
         return self
 
 
