@@ -226,3 +226,41 @@ def test_image_build_refuses_mismatched_images():
                                         action_dim=2)
     with pytest.raises(ValueError, match="not produced by the task"):
         DiffusionPolicyBackbone().build({**TINY, "image_keys": ["wrist"]}, obs_shapes=IMAGE_SHAPES, action_dim=2)
+
+
+def test_random_crops_only_while_the_encoder_itself_trains():
+    """crop_shape with crop_is_random: each image its own random crop while the encoder trains (the original
+    code's augmentation), the centre crop in eval mode, without gradients, or with the encoder frozen (an edit)."""
+    torch.manual_seed(0)
+    p = DiffusionPolicyBackbone().build({**TINY, "spatial_softmax_num_keypoints": 4, "crop_shape": [28, 40]},
+                                        obs_shapes=IMAGE_SHAPES, action_dim=2)
+    enc = p.image_encoder
+    x = torch.rand(6, 3, 32, 48)
+    centre = x[..., 2:30, 4:44]
+    crops = enc._random_crop(x)
+    assert crops.shape == (6, 3, 28, 40)
+    offsets = set()
+    for i in range(6):  # every crop is a window of its own image
+        hits = [(t, l) for t in range(5) for l in range(9) if torch.equal(crops[i], x[i, :, t:t + 28, l:l + 40])]
+        assert hits
+        offsets.add(hits[0])
+    assert len(offsets) > 1  # per image, not one offset for the batch
+    p.eval()
+    torch.testing.assert_close(enc(x), enc.forward(x.clone()))
+    assert not enc._augmenting()
+    p.train()
+    assert enc._augmenting()
+    a, b = enc(x), enc(x)
+    assert not torch.allclose(a, b)
+    with torch.no_grad():
+        assert not enc._augmenting()
+    for q in enc.parameters():
+        q.requires_grad_(False)  # as in an edit
+    assert not enc._augmenting()
+    p.eval()
+    ref = enc(x)
+    p.train()
+    torch.testing.assert_close(enc(x), ref)  # the frozen encoder in training mode sees the centre crop
+    torch.testing.assert_close(enc._centre_crop(x), centre)
+    with pytest.raises(ValueError, match="crop_shape must be"):
+        DiffusionPolicyBackbone().build({**TINY, "crop_shape": [40, 40]}, obs_shapes=IMAGE_SHAPES, action_dim=2)

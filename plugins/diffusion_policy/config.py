@@ -45,6 +45,10 @@ class DiffusionPolicyConfig(PolicyConfig):
     vision_backbone: str = "resnet18"
     use_group_norm: bool = True
     spatial_softmax_num_keypoints: int = 32
+    # (h, w) the images are cropped to before the encoder (none: the whole image); random crops while the encoder
+    # trains (the original code's augmentation), the centre crop otherwise
+    crop_shape: tuple[int, ...] | None = None
+    crop_is_random: bool = True
     type: str = field(default="diffusion_policy")
 
     def __post_init__(self):
@@ -52,6 +56,12 @@ class DiffusionPolicyConfig(PolicyConfig):
         self.obs_keys = tuple(self.obs_keys)
         self.image_keys = tuple(self.image_keys)
         self.image_shape = tuple(int(v) for v in self.image_shape)
+        if self.crop_shape is not None:
+            self.crop_shape = tuple(int(v) for v in self.crop_shape)
+            if len(self.crop_shape) != 2 or (self.image_shape and (self.crop_shape[0] > self.image_shape[1]
+                                                                  or self.crop_shape[1] > self.image_shape[2])):
+                raise ValueError(f"crop_shape must be (h, w) within the image {list(self.image_shape[1:])}, got "
+                                 f"{list(self.crop_shape)}")
         if self.image_keys and (len(self.image_shape) != 3 or self.image_shape[0] != 3):
             raise ValueError(f"image_shape must be (3, H, W) for image_keys {list(self.image_keys)}, got "
                              f"{list(self.image_shape)}")

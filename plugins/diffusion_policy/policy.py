@@ -41,7 +41,8 @@ class DiffusionPolicy(Policy):
         self.obs_normalizer = RangeNormalizer(config.obs_dim)
         if config.image_keys:
             self.image_encoder = RgbEncoder(tuple(config.image_shape), config.vision_backbone, config.use_group_norm,
-                                            config.spatial_softmax_num_keypoints, crop_shape=None, resize_shape=None)
+                                            config.spatial_softmax_num_keypoints, crop_shape=config.crop_shape,
+                                            resize_shape=None, crop_is_random=config.crop_is_random)
         self.action_normalizer = RangeNormalizer(config.action_dim)
         sched = dict(
             num_train_timesteps=config.num_train_timesteps,

@@ -77,14 +77,20 @@ class SpatialSoftmax(nn.Module):
 
 
 class RgbEncoder(nn.Module):
-    """``(B, 3, H, W)`` in [0, 1] (then normalised) -> ``(B, 2 num_kp)``: optional resize, centre crop, trunk,
-    keypoints, linear, ReLU. LeRobot crops at random while training; edits here always crop at the centre (the
-    image encoder is frozen during an edit, so the edit sees the images the deployed policy sees)."""
+    """``(B, 3, H, W)`` in [0, 1] (then normalised) -> ``(B, 2 num_kp)``: optional resize, crop, trunk, keypoints,
+    linear, ReLU. The crop is at the centre, except with ``crop_is_random`` while the encoder itself is trained
+    (training mode, gradients on, trainable weights): then each image gets its own random crop, the original
+    code's augmentation. An edit freezes the encoder, so it always sees the centre crop the deployed policy sees."""
 
     def __init__(self, image_shape: tuple[int, int, int], backbone: str, group_norm: bool, num_kp: int,
-                 crop_shape: tuple[int, int] | None, resize_shape: tuple[int, int] | None):
+                 crop_shape: tuple[int, int] | None, resize_shape: tuple[int, int] | None,
+                 crop_is_random: bool = False):
         super().__init__()
         self.crop_shape = tuple(crop_shape) if crop_shape else None
+        self.crop_is_random = bool(crop_is_random)
+        in_hw = self.resize_shape_or(resize_shape, image_shape)
+        if self.crop_shape is not None and (self.crop_shape[0] > in_hw[0] or self.crop_shape[1] > in_hw[1]):
+            raise ValueError(f"crop_shape {list(self.crop_shape)} is larger than the image {list(in_hw)}")
         self.resize_shape = tuple(resize_shape) if resize_shape else None
         self.backbone = resnet_trunk(backbone, group_norm)
         hw = self.crop_shape or self.resize_shape or tuple(image_shape[1:])
@@ -98,9 +104,33 @@ class RgbEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.resize_shape is not None:  # torchvision's Resize on tensors
             x = F.interpolate(x, size=self.resize_shape, mode="bilinear", align_corners=False, antialias=True)
-        if self.crop_shape is not None:  # torchvision's CenterCrop
-            th, tw = self.crop_shape
-            top, left = int(round((x.shape[-2] - th) / 2.0)), int(round((x.shape[-1] - tw) / 2.0))
-            x = x[..., top:top + th, left:left + tw]
+        if self.crop_shape is not None:
+            x = self._random_crop(x) if self._augmenting() else self._centre_crop(x)
         x = torch.flatten(self.pool(self.backbone(x)), start_dim=1)
         return self.relu(self.out(x))
+
+    @staticmethod
+    def resize_shape_or(resize_shape, image_shape) -> tuple[int, int]:
+        return tuple(resize_shape) if resize_shape else tuple(image_shape[1:])
+
+    def _augmenting(self) -> bool:
+        """Random crops only while the encoder itself learns (a frozen encoder sees what deployment sees)."""
+        return (self.crop_is_random and self.training and torch.is_grad_enabled()
+                and any(p.requires_grad for p in self.backbone.parameters()))
+
+    def _centre_crop(self, x: torch.Tensor) -> torch.Tensor:  # torchvision's CenterCrop
+        th, tw = self.crop_shape
+        top, left = int(round((x.shape[-2] - th) / 2.0)), int(round((x.shape[-1] - tw) / 2.0))
+        return x[..., top:top + th, left:left + tw]
+
+    def _random_crop(self, x: torch.Tensor) -> torch.Tensor:
+        """A crop of ``crop_shape`` at a uniformly drawn offset per image (torch's global generator)."""
+        th, tw = self.crop_shape
+        b, _, h, w = x.shape
+        top = torch.randint(0, h - th + 1, (b,), device=x.device)
+        left = torch.randint(0, w - tw + 1, (b,), device=x.device)
+        rows = (top[:, None] + torch.arange(th, device=x.device)[None])[:, None, :, None]  # (B, 1, th, 1)
+        cols = (left[:, None] + torch.arange(tw, device=x.device)[None])[:, None, None, :]  # (B, 1, 1, tw)
+        bi = torch.arange(b, device=x.device)[:, None, None, None]
+        ci = torch.arange(x.shape[1], device=x.device)[None, :, None, None]
+        return x[bi, ci, rows, cols]
