@@ -64,6 +64,10 @@ PUSH_T_ROWS = [
         f"more apply specs/push_t.yaml name=push_t_anchor1 edit.anchor=1.0 {SEEDS} {NOPUB}"),
     Row("MoRE + anchor 3 to the base (gamma 0.02, edit.anchor=3: beyond the paper, not more tune's choice)",
         "push_t_anchor3", "edited", f"more apply specs/push_t.yaml name=push_t_anchor3 edit.anchor=3.0 {SEEDS} {NOPUB}"),
+    Row("MoRE + anchor on the base's own rollouts (gamma 0.02, edit.anchor=1, edit.anchor_rollouts: 100 rollouts "
+        "from the demonstrations' starts; beyond the paper)", "push_t_anchor1_rollouts", "edited",
+        "more apply specs/push_t.yaml name=push_t_anchor1_rollouts edit.anchor=1.0 "
+        f"'edit.anchor_rollouts={{labeler: geometry}}' {SEEDS} {NOPUB} runtime.threads=1"),
     Row("MoRE (rollouts)", "push_t_rollouts3", "edited",
         f"more apply specs/push_t_rollouts.yaml name=push_t_rollouts3 {SEEDS} {NOPUB}", "88.0 / 98.0 | 88.0 / 98.0"),
     Row("CPL (alpha 0.1, BC 25: the defaults)", "push_t_compare_cpl", "compare:cpl",
@@ -673,7 +677,7 @@ def tune_block() -> str:
 
 #: the Push-T records that evaluated wider starts: how the competence proxy of `more tune` (the held-out retain loss
 #: of the selected checkpoint over the base's, from each edit's own held-out checks) sits beside the wider-start TCR
-PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", *(name for _, name in DIAGNOSTICS)]
+PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", "push_t_anchor1_rollouts", *(name for _, name in DIAGNOSTICS)]
 
 
 def proxy_block() -> str:

@@ -39,6 +39,10 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_anchor3
     overrides: [edit.anchor=3.0, *seeds, *nopub]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_anchor1_rollouts
+    overrides: [edit.anchor=1.0, "edit.anchor_rollouts={labeler: geometry}", *seeds, *nopub, runtime.threads=1]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -109,6 +109,12 @@ def test_every_cell_is_checked_before_any_work(tmp_path, monkeypatch):
     write_record({"x": 1}, "apply", "taken", root=rec, command="more apply specs/push_t.yaml name=taken --record taken")
     code, out = _cli("sweep", f, "--records", rec, "--only", "taken", "--dry-run")
     assert code == 0 and "taken (record exists: skipped): more apply specs/push_t.yaml name=taken --record taken" in out
+    # as is one run as `python -m more_framework.cli` (older records name the module's path), with --overwrite-record
+    (rec / "taken.json").unlink()
+    write_record({"x": 1}, "apply", "taken", root=rec, command="/work/rt/abc/more_framework/cli.py apply "
+                 "specs/push_t.yaml name=taken --record taken --overwrite-record")
+    code, out = _cli("sweep", f, "--records", rec, "--only", "taken", "--dry-run")
+    assert code == 0 and "taken (record exists: skipped)" in out, out
     assert _cli("sweep", f, "--only", "nope")[1].count("no such cell") == 1
 
 

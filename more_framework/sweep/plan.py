@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..records import RecordError, check_writable, load_record, record_path
+from ..records import RecordError, check_writable, is_more_program, load_record, record_path
 from ..spec.loader import SpecError, load_yaml_model
 from .schema import PLACEHOLDER, SweepCell, SweepFile
 
@@ -181,7 +181,7 @@ def same_command(recorded: str, command: str) -> bool:
             w = shlex.split(s)
         except ValueError:
             w = s.split()
-        if w and w[0].endswith("/more"):
+        if w and is_more_program(w[0]):  # the entry point, or `python -m more_framework.cli` (older records)
             w[0] = "more"
         w = shlex.split(" ".join(x for x in w if x not in _NOT_WORK))
         return tuple(w[:3]), sorted(w[3:])
