@@ -680,6 +680,21 @@ def tune_block() -> str:
 PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", "push_t_anchor1_rollouts", *(name for _, name in DIAGNOSTICS)]
 
 
+def edit_path_block() -> str:
+    """SR / TCR along the edit (``scripts/edit_path.py`` records)."""
+    import edit_path
+
+    parts, notes = [], []
+    for name in edit_path.RECORDS:
+        rep = report(name)
+        if rep is None:
+            parts.append(f"`{name}`: not run (no record).")
+            continue
+        parts.append(f"`{name}` (code {code_cell(rep, notes, name)}):\n\n{edit_path.markdown(rep)}")
+    notes = list(dict.fromkeys(notes))
+    return "\n\n".join(parts + (["\n".join(notes)] if notes else []))
+
+
 def proxy_block() -> str:
     lines = ["| record | edits (targets x training seeds) | held-out retain loss vs base at the kept step, mean "
              "(range) | wider starts: TCR, base -> edited, pooled (95 % CI) | code |", "|---|---|---|---|---|"]
@@ -897,7 +912,7 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
             ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
-                                          ("proxy", "", proxy_block())],
+                                          ("proxy", "", proxy_block()), ("edit_path", "", edit_path_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
             ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())],
             ROOT / "docs" / "tasks" / "quadruped.md": [("gait", "## The shipped gait\n\n", gait_block())]}

@@ -10,6 +10,7 @@ policy: the result has exactly the base policy's modules and inference path.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -75,9 +76,12 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
 def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
              des_train: Windows, undes_train: Windows, des_val: Windows, undes_val: Windows,
              in_target: torch.Tensor, settings: EditSettings, seed: int = 0,
-             description: str = "MoRE edit", anchor_windows: tuple[Windows, Windows] | None = None) -> EditResult:
+             description: str = "MoRE edit", anchor_windows: tuple[Windows, Windows] | None = None,
+             observe: Callable[[Policy], None] | None = None) -> EditResult:
     """The edit; ``anchor_windows`` (train, held-out), where given, are what the anchor is computed on instead of
-    the desired-mode windows (``edit.anchor_rollouts``)."""
+    the desired-mode windows (``edit.anchor_rollouts``). ``observe(policy)``, where given, is called at every
+    held-out check (step 0 included) with the policy in eval mode: for diagnostics that follow the edit's path
+    (``scripts/edit_path.py``); it takes no part in the edit or in the choice of the checkpoint."""
     s = settings
     if anchor_windows is not None and not (s.anchor and len(anchor_windows[0])):
         raise ValueError("anchor windows need edit.anchor > 0 and at least one training window")
@@ -121,6 +125,8 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
             v = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
                                    generator=torch.Generator().manual_seed(10_000 + seed), reference=base,
                                    anchor_batch=vanc)
+            if observe is not None:
+                observe(policy)
         policy.train()
         extras = {"val_retain": float(v.retain), "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}
         return float(v.total), ({**extras, "val_anchor": float(v.anchor)} if v.anchor is not None else extras)

@@ -39,9 +39,10 @@ def fit_mode_classifier(extractor: FeatureExtractor, base: Policy, data: Editing
 
 
 def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module, data: EditingData,
-                target: tuple[str, ...], cfg, seed: int, anchor_data: EditingData | None = None) -> EditResult:
+                target: tuple[str, ...], cfg, seed: int, anchor_data: EditingData | None = None,
+                observe=None) -> EditResult:
     """The gated edit toward desired set ``target``; with ``anchor_data`` (:func:`anchor_rollouts`) the anchor is
-    computed on its desired-mode windows."""
+    computed on its desired-mode windows; ``observe``: see :func:`~more_framework.method.edit.run_edit`."""
     anchor_windows = None
     if anchor_data is not None:
         a_tr, a_va = anchor_data.split_by_target(target, "train")[0], anchor_data.split_by_target(target, "val")[0]
@@ -58,7 +59,8 @@ def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.
                             retain=cfg.retain, redirect=cfg.redirect, ema=cfg.ema,
                             patience=cfg.patience, anchor=cfg.anchor)
     return run_edit(base, extractor, classifier, des_tr, und_tr, des_va, und_va, in_target, settings, seed=seed,
-                    description=f"MoRE edit -> {'+'.join(target)} (seed {seed})", anchor_windows=anchor_windows)
+                    description=f"MoRE edit -> {'+'.join(target)} (seed {seed})", anchor_windows=anchor_windows,
+                    observe=observe)
 
 
 def anchor_rollouts(task, labeler, base: Policy, cfg, modes: list[str], seed: int) -> EditingData:
