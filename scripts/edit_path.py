@@ -46,6 +46,10 @@ def edit_path(spec_path: str, overrides: list[str], seed: int) -> dict:
         raise SystemExit(f"{spec_path}: the edit path follows MoRE's edit; method.name is {spec.method.name!r}")
     if spec.eval.robustness is None:
         raise SystemExit(f"{spec_path}: the spec has no eval.robustness (the wider starts this diagnostic is for)")
+    if spec.runtime.threads is not None:  # as `more apply` runs with it
+        import torch
+
+        torch.set_num_threads(spec.runtime.threads)
     r = resolve_spec(spec)
     code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])  # before any work
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
