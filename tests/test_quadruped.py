@@ -193,3 +193,18 @@ def test_episode_endings(gait):
     assert truncated and not terminated
     with pytest.raises(ValueError, match="v_x, v_y, yaw_rate"):
         env.step([0.1, 0.2])
+
+
+def test_the_tracking_command_writes_its_report_once(tmp_path, capsys):
+    """`python -m more_plugins.quadruped.gait.tracking`: the report (code fingerprint, the gait's digest, both
+    command sets) is written whole; an existing file is never replaced."""
+    from more_plugins.quadruped.gait import tracking
+
+    out = tmp_path / "t" / "tracking.json"
+    tracking.main(["--gait", str(FIXTURE / "tiny_gait"), "--out", str(out), "--commands", "2"])
+    rep = json.loads(out.read_text())
+    assert rep["code"]["sha256"] and rep["digest"] == load_gait(FIXTURE / "tiny_gait").digest
+    assert set(rep["tracking"]["sets"]) == {"uniform", "task"}
+    assert all(len(s["commands"]) == 2 for s in rep["tracking"]["sets"].values())
+    with pytest.raises(SystemExit, match="exists"):
+        tracking.main(["--gait", str(FIXTURE / "tiny_gait"), "--out", str(out), "--commands", "2"])

@@ -61,6 +61,7 @@ _LAZY = {
     "anchor_rollouts": "more_framework.method.more",
     # the zoo, for plugins that ship their own components there (the quadruped task's gait) and publish them with
     # provenance written by code
+    "write_text_atomic": "more_framework.atomic",
     "ZooStore": "more_framework.zoo.store",
     "ZooError": "more_framework.zoo.store",
     "code_fingerprint": "more_framework.zoo.provenance",

@@ -86,7 +86,7 @@ def main(argv=None) -> None:
     import json
     from pathlib import Path
 
-    from more_framework.plugin_api import code_fingerprint, environment_info
+    from more_framework.plugin_api import code_fingerprint, environment_info, write_text_atomic
 
     from ..task import QuadrupedTask
     from .controller import load_gait
@@ -104,9 +104,7 @@ def main(argv=None) -> None:
     report = {"gait": args.gait, "digest": gait.digest, "trained": gait.config.trained, "code": code,
               "environment": environment_info(), "tracking": tracking_report(gait, n=args.commands)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-    tmp.write_text(json.dumps(report, indent=1) + "\n")
-    tmp.rename(args.out)
+    write_text_atomic(args.out, json.dumps(report, indent=1) + "\n")  # never replaces a file that appeared meanwhile
     print(json.dumps({k: v["summary"] for k, v in report["tracking"]["sets"].items()}, indent=1))
 
 
