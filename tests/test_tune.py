@@ -180,3 +180,6 @@ def test_tune_refuses_a_bad_candidate_before_any_work(monkeypatch):
     assert code != 0 and "edit.gamma" in out and "-1" in out
     code, out = _cli("tune", "specs/push_t.yaml", "method.name=cpl", "--grid", "edit.gamma=0.01")
     assert code != 0 and "method.name=more" in out
+    code, out = _cli("tune", "specs/push_t.yaml", "edit.anchor=1", "edit.anchor_rollouts={count: 10}", "--grid",
+                     "edit.gamma=0.01")
+    assert code != 0 and "edit.anchor_rollouts" in out and "runs the simulato" in out

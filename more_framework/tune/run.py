@@ -86,6 +86,10 @@ def candidate_specs(path: Path, overrides: list[str], grid: dict[str, list[Any]]
                                     "(method.name=more)"])
     points = grid_points(grid)
     specs = [load_spec(path, overrides + [_override(a, v) for a, v in c.items()]) for c in points]
+    if any(getattr(s.edit, "anchor_rollouts", None) is not None for s in [spec, *specs]):
+        raise SpecError(str(path), ["edit.anchor_rollouts: the anchor on the base's rollouts runs the simulator, "
+                                    "and `more tune` chooses without a rollout; tune without it (the anchor on the "
+                                    "demonstrations' windows can be in the grid)"])
     return spec, specs, points
 
 
