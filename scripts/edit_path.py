@@ -28,10 +28,14 @@ from more_framework.engine import load_editing_data, loaded_checkpoints, robust_
 from more_framework.eval.metrics import rollout_summary, wilson_interval  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
-from more_framework.records import check_writable, modules_used, write_record  # noqa: E402
+from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
 from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec, spec_to_dict  # noqa: E402
 from more_framework.zoo.provenance import code_fingerprint, environment_info  # noqa: E402
+
+
+#: the kind of its records
+KIND = "edit_path"
 
 
 def rates(task, policy, seeds: list[int], split: str, sample_seed: int, target: tuple[str, ...]) -> dict:
@@ -91,11 +95,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--record", required=True, help="record name (results/records/NAME.json)")
     ap.add_argument("--seed", type=int, default=0, help="the training seed")
     ap.add_argument("--overwrite-record", action="store_true")
+    ap.add_argument("--records", default=None, help="the records folder (default results/records)")
     a = ap.parse_args(argv)
     os.environ.setdefault("MORE_PROGRESS", "0")
-    check_writable(a.record, overwrite=a.overwrite_record)  # before any work
+    check_writable(a.record, root=a.records, overwrite=a.overwrite_record)  # before any work
+    if KIND not in KINDS:
+        raise SystemExit(f"record kind {KIND!r} unknown to more_framework.records (kinds: {', '.join(KINDS)})")
     rec = edit_path(a.spec, a.overrides, a.seed)
-    print(f"record: {write_record(rec, 'edit_path', a.record, overwrite=a.overwrite_record)}")
+    print(f"record: {write_record(rec, KIND, a.record, root=a.records, overwrite=a.overwrite_record)}")
     for t in rec["targets"]:
         for row in t["path"]:
             e, w = row["eval"], row["wide"]

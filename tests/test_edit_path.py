@@ -1,5 +1,6 @@
 """scripts/edit_path.py: SR and TCR at every held-out check of a real (tiny) MoRE edit, the edit itself unchanged."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -8,7 +9,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_the_edit_path_rolls_out_the_policy_of_every_check_and_leaves_the_edit_as_it_is(tiny_push_t_ws):
+def test_the_edit_path_rolls_out_the_policy_of_every_check_and_leaves_the_edit_as_it_is(tiny_push_t_ws, tmp_path):
     from test_sweep import TINY_EDIT
 
     from more_framework.engine import load_editing_data
@@ -24,7 +25,12 @@ def test_the_edit_path_rolls_out_the_policy_of_every_check_and_leaves_the_edit_a
     ws = tiny_push_t_ws
     over = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, "eval.robustness={split: eval_wide}",
             "eval.seeds=3"]
-    rec = edit_path.edit_path("specs/push_t.yaml", over, seed=0)
+    assert edit_path.main(["specs/push_t.yaml", *over, "--record", "path", "--records", str(tmp_path)]) == 0
+    written = json.loads((tmp_path / "path.json").read_text())
+    assert written["kind"] == "edit_path"
+    rec = written["report"]
+    with pytest.raises(Exception, match="exists"):  # refused before any work
+        edit_path.main(["specs/push_t.yaml", *over, "--record", "path", "--records", str(tmp_path)])
     (t,) = rec["targets"]
     steps = [row["step"] for row in t["path"]]
     assert steps == [0, 2, 4]  # step 0 (the base) and every val_every = 2 of 4 steps
