@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -96,7 +97,8 @@ def make_record(report: dict, kind: str, name: str, command: str | None = None) 
         raise RecordError(f"unknown record kind {kind!r}; kinds: {', '.join(KINDS)}")
     rep = compact(report)
     rep.setdefault("modules_used", modules_used())
-    return {"format": FORMAT, "name": name, "kind": kind, "command": command or " ".join(_command()),
+    # shell-quoted, so that a reader splits it into the words it was given (older records joined them with spaces)
+    return {"format": FORMAT, "name": name, "kind": kind, "command": command or shlex.join(_command()),
             "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "report": rep}
 
 

@@ -33,7 +33,6 @@ from more_framework.resolve import resolve_spec  # noqa: E402
 from more_framework.spec.loader import load_spec, spec_to_dict  # noqa: E402
 from more_framework.zoo.provenance import code_fingerprint, environment_info  # noqa: E402
 
-
 #: the kind of its records
 KIND = "edit_path"
 

@@ -65,7 +65,8 @@ def base_now(rep: dict) -> tuple[str, str] | None:
     if then is None or not spec.is_file():
         return None
     cfg = OmegaConf.load(spec)
-    overrides = [w for w in words[3:] if "=" in w and not w.startswith("-")]
+    # only what names the base; a record that joined its words with spaces may have split others (a flow mapping)
+    overrides = [w for w in words[3:] if w.startswith(("policy.checkpoint=", "policy="))]
     if overrides:
         cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
     now = OmegaConf.select(cfg, "policy.checkpoint")
