@@ -695,6 +695,38 @@ def edit_path_block() -> str:
     return "\n\n".join(parts + (["\n".join(notes)] if notes else []))
 
 
+#: the anchor on the base's rollouts against the anchor on the demonstrations (same gamma, weight, seeds)
+ANCHOR_PAIR = ("push_t_anchor1_rollouts", "push_t_anchor1")
+
+
+def anchor_rollouts_block() -> str:
+    """What the anchor on the base's rollouts did to the wider-start TCR, beside the anchor on the demonstrations and
+    the base, in words that follow the records (pooled counts, 95 % Wilson intervals)."""
+    reps = [report(n) for n in ANCHOR_PAIR]
+    if any(r is None for r in reps):
+        return "Not run: " + ", ".join(f"`{n}`" for n, r in zip(ANCHOR_PAIR, reps) if r is None) + " (no record)."
+    runs = [run_report(r) for r in reps]
+    (k_a, n_a), (k_d, n_d) = [(c[1], c[2]) for c in (_pooled_counts([t.edited_robust for t in r.targets])
+                                                      for r in runs)]
+    kb, nb = _pooled_counts([t.base_robust for t in runs[0].targets])[1:]
+
+    def ci(k, n):
+        return wilson_interval(k, n)
+
+    def relation(k1, n1, k2, n2) -> str:
+        (lo1, hi1), (lo2, hi2) = ci(k1, n1), ci(k2, n2)
+        word = "below" if k1 / n1 < k2 / n2 else "above" if k1 / n1 > k2 / n2 else "equal to"
+        sep = "intervals overlapping" if lo1 <= hi2 and lo2 <= hi1 else "intervals apart"
+        return f"{word} ({sep})"
+
+    notes: list[str] = []
+    codes = ", ".join(f"`{n}` {code_cell(r, notes, n)}" for n, r in zip(ANCHOR_PAIR, reps))
+    return (f"Wider-start TCR pooled over targets and training seeds: the anchor on the base's rollouts "
+            f"{rate(k_a, n_a)}, {relation(k_a, n_a, k_d, n_d)} the anchor on the demonstrations' windows "
+            f"{rate(k_d, n_d)}, and {relation(k_a, n_a, kb, nb)} the base's {rate(kb, nb)} (records {codes})."
+            + ("\n\n" + "\n".join(dict.fromkeys(notes)) if notes else ""))
+
+
 def proxy_block() -> str:
     lines = ["| record | edits (targets x training seeds) | held-out retain loss vs base at the kept step, mean "
              "(range) | wider starts: TCR, base -> edited, pooled (95 % CI) | code |", "|---|---|---|---|---|"]
@@ -912,7 +944,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
             ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
-                                          ("proxy", "", proxy_block()), ("edit_path", "", edit_path_block())],
+                                          ("proxy", "", proxy_block()), ("edit_path", "", edit_path_block()),
+                                          ("anchor_rollouts", "", anchor_rollouts_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
             ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())],
             ROOT / "docs" / "tasks" / "quadruped.md": [("gait", "## The shipped gait\n\n", gait_block())]}
