@@ -1,8 +1,10 @@
-"""Draft (not collected): tests that need the shipped, walking gait `zoo:quadruped/go1-gait` (tests/drafts/README.md)."""
+"""The shipped, walking gait `zoo:quadruped/go1-gait`: it tracks a forward command, and the scripted expert, walked by
+it, goes round the pillar on its mode's side."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -14,10 +16,12 @@ from more_plugins.quadruped.gait.controller import load_gait
 from more_plugins.quadruped.gait.tracking import track
 from more_plugins.quadruped.task import DEFAULT_GAIT, QuadrupedTask
 
+ROOT = Path(__file__).resolve().parent.parent
+
 
 @pytest.fixture(scope="module")
-def gait(project_root):
-    return load_gait(DEFAULT_GAIT, zoo_root=project_root / "zoo")
+def gait():
+    return load_gait(DEFAULT_GAIT, zoo_root=ROOT / "zoo")
 
 
 @pytest.fixture(scope="module")

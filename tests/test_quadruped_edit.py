@@ -1,4 +1,4 @@
-"""Draft (not collected; tests/drafts/README.md): the quadruped task end to end at CI scale, on the real simulator with the shipped gait: scripted demonstrations ->
+"""The quadruped task end to end at CI scale, on the real simulator with the shipped gait: scripted demonstrations ->
 an image Diffusion Policy trained by `more train` -> a MoRE edit per target -> closed-loop evaluation -> zoo."""
 
 from __future__ import annotations
