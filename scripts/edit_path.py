@@ -119,8 +119,8 @@ RECORDS = ["diag_push_t_edit_path"]
 
 
 def _rate(k: int, n: int) -> str:
-    lo, hi = wilson_interval(k, n)
-    return f"{100 * k / n:.0f} ({100 * lo:.0f}-{100 * hi:.0f})" if n else "-"
+    lo, hi = wilson_interval(k, n)  # in percent
+    return f"{100 * k / n:.0f} ({lo:.0f}-{hi:.0f})" if n else "-"
 
 
 def markdown(rec: dict) -> str:
@@ -131,7 +131,12 @@ def markdown(rec: dict) -> str:
            f"{e['wide_starts']} of `{e['wide_split']}` at every check. Command: `python scripts/edit_path.py "
            f"{rec['spec_path']} {' '.join(rec['overrides'])} --record NAME`.".replace("  ", " ")]
     for t in rec["targets"]:
-        out += ["", f"Target {'+'.join(t['target'])} (kept: step {t['best_step']}):", "",
+        tcr = [100 * row["wide"]["completed"] / row["wide"]["n"] for row in t["path"]]
+        later = tcr[2:]
+        summary = (f" Wider-start TCR: the base {tcr[0]:.0f}, the first check {tcr[1]:.0f}"
+                   + (f", the later checks {sum(later) / len(later):.1f} on average ({min(later):.0f}-{max(later):.0f})"
+                      if later else "") + ".") if len(tcr) > 1 else ""
+        out += ["", f"Target {'+'.join(t['target'])} (kept: step {t['best_step']}).{summary}", "",
                 "| step | held-out editing loss | eval SR | eval TCR | wider SR | wider TCR | wider: completed per mode |",
                 "|---|---|---|---|---|---|---|"]
         for row in t["path"]:
