@@ -257,6 +257,9 @@ def sweep(
     as it finishes (results/records/NAME.json, as its serial command's --record), then the merged table."""
     from .sweep.plan import check_cells, load_sweep, select
 
+    if address is None and cpus_per_cell > (workers or os.cpu_count() or 1):
+        _fail(ValueError(f"--cpus-per-cell {cpus_per_cell} is more than the local Ray instance's "
+                         f"{workers or os.cpu_count()} CPUs (--workers): no cell could ever start"))
     try:
         cells = select(load_sweep(file), only)
         problems = check_cells(cells, records, overwrite=overwrite_record, overwrite_outputs=overwrite)

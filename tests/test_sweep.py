@@ -116,6 +116,8 @@ def test_every_cell_is_checked_before_any_work(tmp_path, monkeypatch):
     code, out = _cli("sweep", f, "--records", rec, "--only", "taken", "--dry-run")
     assert code == 0 and "taken (record exists: skipped)" in out, out
     assert _cli("sweep", f, "--only", "nope")[1].count("no such cell") == 1
+    code, out = _cli("sweep", f, "--workers", "1", "--cpus-per-cell", "2")
+    assert code != 0 and "--cpus-per-cell 2 is more than the local Ray instance's 1 CPUs" in out
 
 
 def _table_rows():
