@@ -82,7 +82,7 @@ def test_existing_specs_and_overrides_load_as_before():
 
 @pytest.mark.parametrize("override, expected", [
     ("foo=1", "foo: unknown key; allowed keys here: classifier, data, description, edit, eval,"),
-    ("edit.gama=1", "edit.gama: unknown key; allowed keys here: anchor, batch_size, ema, gamma, lr"),
+    ("edit.gama=1", "edit.gama: unknown key; allowed keys here: anchor, anchor_rollouts, batch_size, ema, gamma"),
     ("edit.retain=false", None),
     ("classifier.hidden=0", "classifier.hidden: Input should be greater than or equal to 1 (got 0)"),
 ])

@@ -44,7 +44,7 @@ def test_target_combinations(tmp_path):
 
 @pytest.mark.parametrize("override, expected", [
     ("edit.gamma=-1", "edit.gamma: Input should be greater than or equal to 0 (got -1)"),
-    ("edit.gama=1", "edit.gama: unknown key; allowed keys here: anchor, batch_size, ema, gamma, lr"),
+    ("edit.gama=1", "edit.gama: unknown key; allowed keys here: anchor, anchor_rollouts, batch_size, ema, gamma"),
     ("data.source=foo", "data.source: 'foo' is not allowed; expected one of 'demos', 'rollouts'"),
     ("targets=[[up]]", "targets: ['up'] not among modes ['left', 'right']"),
     ("targets=[[left,right]]", "keeps every mode"),
