@@ -710,11 +710,8 @@ def anchor_rollouts_block() -> str:
                                                       for r in runs)]
     kb, nb = _pooled_counts([t.base_robust for t in runs[0].targets])[1:]
 
-    def ci(k, n):
-        return wilson_interval(k, n)
-
     def relation(k1, n1, k2, n2) -> str:
-        (lo1, hi1), (lo2, hi2) = ci(k1, n1), ci(k2, n2)
+        (lo1, hi1), (lo2, hi2) = wilson_interval(k1, n1), wilson_interval(k2, n2)
         word = "below" if k1 / n1 < k2 / n2 else "above" if k1 / n1 > k2 / n2 else "equal to"
         sep = "intervals overlapping" if lo1 <= hi2 and lo2 <= hi1 else "intervals apart"
         return f"{word} ({sep})"

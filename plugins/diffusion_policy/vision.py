@@ -88,7 +88,7 @@ class RgbEncoder(nn.Module):
         super().__init__()
         self.crop_shape = tuple(crop_shape) if crop_shape else None
         self.crop_is_random = bool(crop_is_random)
-        in_hw = self.resize_shape_or(resize_shape, image_shape)
+        in_hw = tuple(resize_shape) if resize_shape else tuple(image_shape[1:])  # what the crop is taken from
         if self.crop_shape is not None and (self.crop_shape[0] > in_hw[0] or self.crop_shape[1] > in_hw[1]):
             raise ValueError(f"crop_shape {list(self.crop_shape)} is larger than the image {list(in_hw)}")
         self.resize_shape = tuple(resize_shape) if resize_shape else None
@@ -108,10 +108,6 @@ class RgbEncoder(nn.Module):
             x = self._random_crop(x) if self._augmenting() else self._centre_crop(x)
         x = torch.flatten(self.pool(self.backbone(x)), start_dim=1)
         return self.relu(self.out(x))
-
-    @staticmethod
-    def resize_shape_or(resize_shape, image_shape) -> tuple[int, int]:
-        return tuple(resize_shape) if resize_shape else tuple(image_shape[1:])
 
     def _augmenting(self) -> bool:
         """Random crops only while the encoder itself learns (a frozen encoder sees what deployment sees)."""
