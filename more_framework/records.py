@@ -26,7 +26,7 @@ from .atomic import write_text_atomic
 
 FORMAT = "more-record/1"
 KINDS = ("apply", "compare", "train", "zoo_evaluate", "benchmark", "labeler_agreement", "tune", "offline",
-         "edit_path")
+         "edit_path", "wide_failures")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
 #: keys of a report that point into the run's output directory (pictures, recordings): not part of a record
 _DROP = ("artifacts", "paths")

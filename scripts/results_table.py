@@ -680,17 +680,18 @@ def tune_block() -> str:
 PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", "push_t_anchor1_rollouts", *(name for _, name in DIAGNOSTICS)]
 
 
-def edit_path_block() -> str:
-    """SR / TCR along the edit (``scripts/edit_path.py`` records)."""
-    import edit_path
+def diagnostic_script_block(module_name: str) -> str:
+    """The tables a diagnostic script renders from its records (its ``RECORDS`` and ``markdown``)."""
+    import importlib
 
+    mod = importlib.import_module(module_name)
     parts, notes = [], []
-    for name in edit_path.RECORDS:
+    for name in mod.RECORDS:
         rep = report(name)
         if rep is None:
             parts.append(f"`{name}`: not run (no record).")
             continue
-        parts.append(f"`{name}` (code {code_cell(rep, notes, name)}):\n\n{edit_path.markdown(rep)}")
+        parts.append(f"`{name}` (code {code_cell(rep, notes, name)}):\n\n{mod.markdown(rep)}")
     notes = list(dict.fromkeys(notes))
     return "\n\n".join(parts + (["\n".join(notes)] if notes else []))
 
@@ -941,7 +942,9 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
                                        ("zoo", "## Evaluations of the shipped entries\n\n", zoo_block())],
             ROOT / "docs" / "reliability.md": [("faults", "", fault_tables())],
             ROOT / "docs" / "method.md": [("diagnostics", "", diagnostics_block()), ("tune", "", tune_block()),
-                                          ("proxy", "", proxy_block()), ("edit_path", "", edit_path_block()),
+                                          ("proxy", "", proxy_block()),
+                                          ("edit_path", "", diagnostic_script_block("edit_path")),
+                                          ("wide_failures", "", diagnostic_script_block("push_t_wide_failures")),
                                           ("anchor_rollouts", "", anchor_rollouts_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
             ROOT / "docs" / "evaluation.md": [("offline", "", offline_block())],

@@ -1,0 +1,197 @@
+"""Which of Push-T's wider starts an edit fails on, and how: the base, each edited policy and the expert held to each
+mode, rolled out from the same wider starts.
+
+For one training seed of a Push-T spec (MoRE), the classifier is fitted and the edit toward each target runs as
+``more apply`` runs it. The base, every edited policy and the scripted expert of each mode are then rolled out from
+``--starts`` resets of the spec's wider split (``eval.robustness``, from its seed start: the evaluation's wider starts
+and more after them), the policies with the sampling seed of the training seed. Per start the record keeps the T's
+offset from the symmetric pose, and per rollout its outcome, geometry mode, length and the T's coverage of the goal
+at its last recorded state, one step before the end (gym-pusht's own measure, recomputed from that state). Nothing is chosen from it: it is a
+diagnostic of where the competence goes (docs/method.md).
+
+    python scripts/push_t_wide_failures.py specs/push_t.yaml --record diag_push_t_wide_failures [--starts 200]
+
+Writes ``results/records/<record>.json``; ``scripts/results_table.py`` renders its tables in docs/method.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from more_framework.engine import load_editing_data, loaded_checkpoints  # noqa: E402
+from more_framework.eval.metrics import wilson_interval  # noqa: E402
+from more_framework.eval.rollout import rollout_policy, run_expert  # noqa: E402
+from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
+from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
+from more_framework.resolve import resolve_spec  # noqa: E402
+from more_framework.spec.loader import load_spec, spec_to_dict  # noqa: E402
+from more_framework.zoo.provenance import code_fingerprint, environment_info  # noqa: E402
+
+#: the kind of its records
+KIND = "wide_failures"
+#: the records ``markdown`` renders in docs/method.md (``scripts/results_table.py``)
+RECORDS = ["diag_push_t_wide_failures"]
+
+
+def final_coverage(env, state: np.ndarray) -> float:
+    """The T's coverage of the goal (gym-pusht's measure) at a raw state ``[agent xy, block xy, angle]``."""
+    env.reset(options={"agent": state[:2], "block": state[2:5]})
+    return float(env._env._get_coverage())
+
+
+def outcome(task, env, episode) -> dict:
+    """Outcome, geometry mode, length and the coverage at the last recorded state (before the last action)."""
+    return {"success": bool(episode.success), "mode": task.geometry_mode(episode), "length": len(episode),
+            "coverage": final_coverage(env, np.asarray(episode.states[-1], dtype=float))}
+
+
+def wide_failures(spec_path: str, overrides: list[str], seed: int, starts: int) -> dict:
+    from more_plugins.push_t import geometry as G
+
+    spec = load_spec(ROOT / spec_path if not Path(spec_path).is_absolute() else spec_path, overrides)
+    if spec.method.name != "more" or spec.task.name != "push_t":
+        raise SystemExit(f"{spec_path}: this diagnostic follows MoRE's edit on push_t "
+                         f"(method {spec.method.name!r}, task {spec.task.name!r})")
+    if spec.eval.robustness is None:
+        raise SystemExit(f"{spec_path}: the spec has no eval.robustness (the wider starts this diagnostic is for)")
+    if spec.runtime.threads is not None:  # as `more apply` runs with it
+        import torch
+
+        torch.set_num_threads(spec.runtime.threads)
+    r = resolve_spec(spec)
+    code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])  # before any work
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    t0 = time.time()
+    split = spec.eval.robustness.split
+    seed_start = spec.eval.robustness.seed_start
+    seeds = list(range(seed_start, seed_start + starts))
+    env = r.task.make_env(split=split)
+    rows = []
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        st = np.asarray(obs["state"], dtype=float)
+        off = st[2:5] - G.EVAL_BLOCK
+        rows.append({"seed": s, "agent": [float(v) for v in st[:2]],
+                     "t_offset": [float(off[0]), float(off[1]), float(off[2])], "rollouts": {}})
+
+    def add(label: str, episodes):
+        for row, ep in zip(rows, episodes):
+            row["rollouts"][label] = outcome(r.task, env, ep)
+
+    base = r.load_base()
+    add("base", rollout_policy(r.task, base, seeds, split=split, sample_seed=seed, description="base (wide)"))
+    for mode in r.task.modes:
+        add(f"expert:{mode}", [run_expert(r.task, mode, s, split=split) for s in seeds])
+    data = load_editing_data(r, spec, base)
+    clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=seed)
+    targets = []
+    for target in spec.target_sets():
+        res = edit_policy(base, r.extractor, clf.classifier, data, target, spec.edit, seed=seed)
+        label = "edited:" + "+".join(target)
+        add(label, rollout_policy(r.task, res.policy, seeds, split=split, sample_seed=seed,
+                                  description=f"{label} (wide)"))
+        targets.append({"target": list(target), "label": label, "best_step": res.best_step})
+    env.close()
+    return {"spec_path": spec_path, "overrides": overrides, "training_seed": seed, "task": r.task.name,
+            "base": r.base_ref, "loaded": loaded_checkpoints(r), "editing_data": data.summary,
+            "split": split, "seed_start": seed_start, "starts": starts,
+            "success_coverage": 0.95, "max_episode_steps": r.task.max_episode_steps,
+            "targets": targets, "modes": list(r.task.modes), "rows": rows, "spec": spec_to_dict(spec),
+            "code": code, "environment": environment_info(), "started": started, "wall_s": time.time() - t0,
+            "modules_used": modules_used()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("spec")
+    ap.add_argument("overrides", nargs="*", help="spec overrides (field=value), as `more apply` takes them")
+    ap.add_argument("--record", required=True, help="record name (results/records/NAME.json)")
+    ap.add_argument("--seed", type=int, default=0, help="the training seed")
+    ap.add_argument("--starts", type=int, default=200, help="wider starts, from the split's seed start")
+    ap.add_argument("--overwrite-record", action="store_true")
+    ap.add_argument("--records", default=None, help="the records folder (default results/records)")
+    a = ap.parse_args(argv)
+    if a.starts < 1:
+        raise SystemExit("--starts must be at least 1")
+    os.environ.setdefault("MORE_PROGRESS", "0")
+    check_writable(a.record, root=a.records, overwrite=a.overwrite_record)  # before any work
+    if KIND not in KINDS:
+        raise SystemExit(f"record kind {KIND!r} unknown to more_framework.records (kinds: {', '.join(KINDS)})")
+    rec = wide_failures(a.spec, a.overrides, a.seed, a.starts)
+    print(f"record: {write_record(rec, KIND, a.record, root=a.records, overwrite=a.overwrite_record)}")
+    print(markdown(rec))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------ the tables
+def _rate(rows: list[dict], label: str, what: str = "success") -> str:
+    n = len(rows)
+    if not n:
+        return "-"
+    k = sum(bool(row["rollouts"][label][what]) for row in rows)
+    lo, hi = wilson_interval(k, n)  # in percent
+    return f"{100 * k / n:.0f} ({lo:.0f}-{hi:.0f})"
+
+
+def groups(rec: dict, target: str) -> list[tuple[str, list[dict]]]:
+    """The starts split by what the base did there: completed in the target's mode, completed in another mode,
+    failed; and by the sign of the T's angular offset."""
+    rows = rec["rows"]
+
+    def base(row):
+        return row["rollouts"]["base"]
+
+    return [("all", rows),
+            (f"base completed, in {target}", [w for w in rows if base(w)["success"] and base(w)["mode"] == target]),
+            (f"base completed, not in {target}",
+             [w for w in rows if base(w)["success"] and base(w)["mode"] != target]),
+            ("base failed", [w for w in rows if not base(w)["success"]]),
+            ("T angle offset > 0 (raw coordinates)", [w for w in rows if w["t_offset"][2] > 0]),
+            ("T angle offset <= 0", [w for w in rows if w["t_offset"][2] <= 0])]
+
+
+def _coverage(rows: list[dict], label: str) -> str:
+    failed = [row["rollouts"][label]["coverage"] for row in rows if not row["rollouts"][label]["success"]]
+    if not failed:
+        return "none failed"
+    return (f"{len(failed)}: median {np.median(failed):.2f}, {sum(c >= 0.8 for c in failed)} at >= 0.80")
+
+
+def markdown(rec: dict) -> str:
+    """Per target: the edited policy's, the base's and the target-mode expert's success from the same wider starts,
+    by what the base did there and by the T's offset; and how far the failed rollouts got."""
+    out = [f"Training seed {rec['training_seed']}, base {rec['base']}; {rec['starts']} starts of `{rec['split']}` "
+           f"from reset seed {rec['seed_start']} (success: coverage > {rec['success_coverage']} within "
+           f"{rec['max_episode_steps']} steps; every failure is a timeout). Command: `python "
+           f"scripts/push_t_wide_failures.py {rec['spec_path']} {' '.join(rec['overrides'])} --record NAME --starts "
+           f"{rec['starts']}`.".replace("  ", " ")]
+    for t in rec["targets"]:
+        (mode,) = t["target"] if len(t["target"]) == 1 else (None,)
+        label = t["label"]
+        expert = f"expert:{mode}" if mode else None
+        out += ["", f"Target {'+'.join(t['target'])} (kept step {t['best_step']}): success in % (95 % CI).", "",
+                "| starts | n | base | edited | edited in the target mode | expert held to the target mode | "
+                "failed edited rollouts: coverage at the end |",
+                "|---|---|---|---|---|---|---|"]
+        for name, rows in groups(rec, mode or "+".join(t["target"])):
+            in_target = [w for w in rows if w["rollouts"][label]["success"]
+                         and w["rollouts"][label]["mode"] in t["target"]]
+            n = len(rows)
+            lo, hi = wilson_interval(len(in_target), n) if n else (0, 0)
+            out.append(f"| {name} | {n} | {_rate(rows, 'base')} | {_rate(rows, label)} | "
+                       + (f"{100 * len(in_target) / n:.0f} ({lo:.0f}-{hi:.0f})" if n else "-")
+                       + f" | {_rate(rows, expert) if expert else '-'} | {_coverage(rows, label)} |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
