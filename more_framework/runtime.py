@@ -74,6 +74,22 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def device_problems(field: str, device: str) -> list[str]:
+    """What makes ``device`` (the value of spec field ``field``) impossible here: a CUDA device on a machine without
+    one, or an index past the GPUs torch sees (one message per problem, naming the field)."""
+    if not device.startswith("cuda"):
+        return []
+    n = cuda_count()
+    index = int(device.split(":")[1]) if ":" in device else 0
+    if n == 0:
+        why = "a CPU build" if torch.version.cuda is None else "no GPU is visible"
+        return [f"{field}: {device!r} asked for, but torch {torch.__version__} finds no CUDA device here ({why}); "
+                f"use {field}=cpu, or auto (cuda where there is one)"]
+    if index >= n:
+        return [f"{field}: {device!r} asked for, but torch finds {n} CUDA device(s) (cuda:0 ... cuda:{n - 1})"]
+    return []
+
+
 def only_device(runtime: RuntimeSection) -> bool:
     """The runtime changes nothing but the device: the base policy itself is what methods edit."""
     return runtime.model_copy(update={"device": "cpu"}) == RuntimeSection()
@@ -83,17 +99,7 @@ def runtime_problems(runtime: RuntimeSection, backbone) -> list[str]:
     """What makes ``runtime`` impossible here, found before anything is loaded (one message per problem, with the
     field): a CUDA device on a machine without one, a group the backbone does not have, gradient checkpointing a
     backbone does not support, LoRA without peft."""
-    problems = []
-    if runtime.device.startswith("cuda"):
-        n = cuda_count()
-        index = int(runtime.device.split(":")[1]) if ":" in runtime.device else 0
-        if n == 0:
-            why = "a CPU build" if torch.version.cuda is None else "no GPU is visible"
-            problems.append(f"runtime.device: {runtime.device!r} asked for, but torch {torch.__version__} finds no "
-                            f"CUDA device here ({why}); use runtime.device=cpu, or auto (cuda where there is one)")
-        elif index >= n:
-            problems.append(f"runtime.device: {runtime.device!r} asked for, but torch finds {n} CUDA device(s) "
-                            f"(cuda:0 ... cuda:{n - 1})")
+    problems = device_problems("runtime.device", runtime.device)
     allowed = (*TRAINABLE_BUILTIN, *getattr(backbone, "trainable_groups", ()))
     bad = [g for g in runtime.trainable_groups if g not in allowed]
     if bad:

@@ -28,7 +28,7 @@ def _cli(*args: str) -> tuple[int, str]:
 
 
 #: fields the schema gained later whose default is what every run did before them
-LATER_DEFAULTS = {"mode": "closed_loop"}  # eval.mode
+LATER_DEFAULTS = {"mode": "closed_loop", "device": "cpu"}  # eval.mode; device (every shipped base trained on the CPU)
 
 
 def _without_later_fields(dumped: dict, recorded: dict) -> dict:

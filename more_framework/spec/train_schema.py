@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import re
+
 from pydantic import Field, field_serializer, field_validator
 
 from ..training.recipe import TrainingOverrides
-from .schema import EvalSection, LeRobotSource, PluginRef, _Strict, check_entry_name
+from .schema import DEVICE_PATTERN, EvalSection, LeRobotSource, PluginRef, _Strict, check_entry_name
 
 
 class BackboneSection(_Strict):
@@ -43,12 +45,22 @@ class TrainSpec(_Strict):
         default_factory=TrainingOverrides,
         description="recipe keys (more_framework.training.recipe.TrainRecipe) over the backbone's default_training()")
     seed: int = 0
+    device: str = Field(default="cpu", description="where the policy trains and is evaluated: cpu, cuda, cuda:N or "
+                        "auto (cuda when there is one); not part of a snapshot's key, so a training resumes on "
+                        "another device (its numbers then differ in float detail)")
     eval: EvalSection = Field(default_factory=EvalSection)
     targets: list[list[str]] | None = Field(
         default=None, description="desired sets to report SR for; default: every single mode")
     publish: TrainPublish
     state_dir: str = Field(default="runs/train/{name}/state", description="resumable training snapshots")
     output_dir: str = "runs/train/{name}"
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v):
+        if not re.match(DEVICE_PATTERN, v):
+            raise ValueError("device must be cpu, cuda, cuda:N (N = 0, 1, ...) or auto")
+        return v
 
     @field_serializer("training")
     def _only_keys_given(self, v, info):

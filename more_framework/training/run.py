@@ -24,6 +24,7 @@ from ..plugin_api.manager import PluginError, default_registry
 from ..progress import console
 from ..report.plots import plot_rollouts
 from ..resolve import find_path
+from ..runtime import device_problems, resolve_device
 from ..spec.loader import SpecError
 from ..spec.train_schema import TrainSpec
 from ..zoo.provenance import code_fingerprint, dataset_fingerprint, environment_info
@@ -47,7 +48,7 @@ def _state_key(spec: TrainSpec, recipe: TrainRecipe, data_fp: str, kept: list[in
     """What a training snapshot belongs to: everything that changes the weights (not the evaluation, the
     publishing or where outputs go)."""
     d = spec.model_dump(mode="json")
-    for k in ("description", "eval", "publish", "state_dir", "output_dir", "targets", "zoo", "name"):
+    for k in ("description", "eval", "publish", "state_dir", "output_dir", "targets", "zoo", "name", "device"):
         d.pop(k, None)
     d["recipe"] = {k: v for k, v in recipe.to_dict().items() if k not in ("checkpoint_every", "log_every")}
     d["data_fingerprint"], d["episodes_kept"] = data_fp, kept
@@ -128,11 +129,14 @@ def build_policy(spec: TrainSpec, backbone: Backbone, data: TrainingData) -> tup
 
 
 def train(spec: TrainSpec, policy: Policy, windows: Windows, recipe: TrainRecipe, data: TrainingData,
-          state_dir: Path, code: dict) -> dict:
-    """Fit the normalisers (unless resuming) and train ``policy`` in place, snapshotting into ``state_dir``;
-    returns the training summary of :func:`~more_framework.training.trainer.train_policy`."""
+          state_dir: Path, code: dict, device: torch.device | None = None) -> dict:
+    """Fit the normalisers (unless resuming), move ``policy`` to ``device`` and train it there in place,
+    snapshotting into ``state_dir``; returns the training summary of
+    :func:`~more_framework.training.trainer.train_policy`."""
     if not (state_dir / "state.json").exists():
         policy.fit_normalizers(windows.obs, windows.action)
+    if device is not None:
+        policy.to(device)
     key = _state_key(spec, recipe, data.fingerprint, list(data.kept))
     return train_policy(policy, windows, recipe, seed=spec.seed, state_dir=state_dir,
                         description=f"train {spec.name}", state_key=key, code=code)
@@ -185,6 +189,7 @@ def publish(spec: TrainSpec, task: Task, backbone: Backbone, policy: Policy, res
         "environment": environment,
         "metrics": metrics,
     }
+    policy.to("cpu")  # the checkpoint holds CPU tensors, wherever it trained
     ref = zoo.publish(spec.publish.name, lambda d: backbone.save(policy, d), prov).ref
     console.print(f"published {ref}")
     return ref
@@ -212,6 +217,10 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     code = code_fingerprint([task, backbone, labeler])
     environment = environment_info()
     resolved = training_recipe(spec, backbone, source)
+    problems = device_problems("device", spec.device)
+    if problems:
+        raise SpecError(source, problems)
+    device = resolve_device(spec.device)
     # before any work: a state_dir that is not a training state, or that another training holds, is refused
     state_dir = check_state_dir(find_path(".") / spec.state_dir.format(name=spec.name))
     data = load_training_data(spec, task, labeler, source)
@@ -221,9 +230,9 @@ def run_training(spec: TrainSpec, source: str = "<spec>") -> dict:
     policy, windows = build_policy(spec, backbone, data)
     out = find_path(".") / spec.output_dir.format(name=spec.name)
     out.mkdir(parents=True, exist_ok=True)
-    summary = train(spec, policy, windows, resolved.recipe, data, state_dir, code)
+    summary = train(spec, policy, windows, resolved.recipe, data, state_dir, code, device)
     final = f", final loss {summary['log'][-1]['loss']:.4g}" if summary["log"] else ""
-    console.print(f"trained {summary['steps']} steps in {summary['wall_s']:.0f} s{final}")
+    console.print(f"trained {summary['steps']} steps in {summary['wall_s']:.0f} s on {device}{final}")
     metrics = evaluate(spec, task, policy, out)
     entry_ref = publish(spec, task, backbone, policy, resolved, data, summary, metrics, code, environment)
     return write_report(out, spec, task, backbone, resolved, data, summary, metrics, entry_ref, code,
