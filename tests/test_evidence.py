@@ -13,6 +13,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import record_tables  # noqa: E402
 import results_table  # noqa: E402
+from doc_tables import readme_zoo, results_rows  # noqa: E402
 
 from more_framework.eval.metrics import pooled_rates, wilson_interval  # noqa: E402
 from more_framework.records import RecordError, check_writable, load_record, write_record  # noqa: E402
@@ -113,11 +114,11 @@ def test_table_rows_read_records_and_carry_intervals(tmp_path, monkeypatch):
                        "architecture": {"same_network": True}}}
     write_record(rep, "apply", "demo_run", root=tmp_path)
     monkeypatch.setattr(record_tables, "load_record", lambda name: load_record(name, root=tmp_path))
-    monkeypatch.setattr(results_table, "report", record_tables.report)
-    rows = [results_table.Row("Original policy", "demo_run", "base", "more apply x"),
-            results_table.Row("MoRE", "demo_run", "edited", "more apply x", "98.3 / 100.0 | 98.7 / 100.0"),
-            results_table.Row("missing", "no_such_run", "edited", "more apply y")]
-    text = results_table.table(rows)
+    monkeypatch.setattr(results_rows, "report", record_tables.report)
+    rows = [results_rows.Row("Original policy", "demo_run", "base", "more apply x"),
+            results_rows.Row("MoRE", "demo_run", "edited", "more apply x", "98.3 / 100.0 | 98.7 / 100.0"),
+            results_rows.Row("missing", "no_such_run", "edited", "more apply y")]
+    text = results_rows.table(rows)
     line = next(x for x in text.splitlines() if x.startswith("| MoRE |"))
     assert "| 85.0 / 90.0 |" in line  # SR Avg / Max over targets: 45/50 and 40/50
     assert rate_str(85, 100) in line and "left 90.0 (" in line
@@ -171,11 +172,11 @@ def test_readme_block_is_conditional_on_the_architecture_comparison(monkeypatch)
                         "base": pooled_rates(24, 50, 50), "edited": pooled_rates(48, 49, 50)}],
            "code": _report()["code"], "timing": {"total_s": 300}, "environment": {"cpus": 2},
            "latency": {"architecture": {"same_network": False}}}
-    monkeypatch.setattr(results_table, "report", lambda name: copy.deepcopy(rep))
-    text = results_table.readme_block()
+    monkeypatch.setattr(readme_zoo, "report", lambda name: copy.deepcopy(rep))
+    text = readme_zoo.readme_block()
     assert "differs from the base" in text and "same FLOPs" not in text
     rep["latency"]["architecture"]["same_network"] = True
-    assert "the same FLOPs per action chunk" in results_table.readme_block()
+    assert "the same FLOPs per action chunk" in readme_zoo.readme_block()
 
 
 def test_only_changed_code_makes_a_record_dirty():

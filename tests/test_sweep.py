@@ -122,7 +122,7 @@ def test_every_cell_is_checked_before_any_work(tmp_path, monkeypatch):
 
 def _table_rows():
     sys.path.insert(0, str(ROOT / "scripts"))
-    import results_table as rt
+    from doc_tables import results_rows as rt
 
     return [*rt.PUSH_T_ROWS, *rt.ABLATION_ROWS, *rt.TAU_ROWS, *rt.GAMMA_ROWS, *rt.WALL_ROWS, *rt.PILLARS_ROWS,
             *rt.PILLARS_MULTI, *rt.KNIFE_ROWS]

@@ -40,13 +40,12 @@ def test_the_device_is_not_part_of_the_snapshot_key():
 
 
 def test_auto_trains_where_torch_finds_a_device_and_publishes_cpu_tensors(tmp_path, train_tiny_base):
+    from conftest import TINY_DP
     from safetensors import safe_open
 
     from more_framework.data.demos import generate_demos
     from more_framework.data.episodes import save_episodes
     from more_plugins.push_t.task import PushTTask
-
-    from conftest import TINY_DP
 
     task = PushTTask()
     eps, _ = generate_demos(task, {"left": 2, "right": 2}, seed=5)

@@ -26,9 +26,8 @@ def test_coverage_is_gym_pushts_measure_at_the_given_state():
 
 
 def test_the_record_holds_every_start_and_policy_and_renders_by_the_bases_outcome(tiny_push_t_ws, tmp_path):
-    from test_sweep import TINY_EDIT
-
     import push_t_wide_failures as wf
+    from test_sweep import TINY_EDIT
 
     from more_framework.eval.rollout import run_expert
     from more_plugins.push_t.task import PushTTask

@@ -1,0 +1,177 @@
+"""docs/method.md's generated blocks: the competence diagnostics, `more tune`, the proxy, the anchor on the base's
+rollouts, and the tables of the diagnostic scripts (scripts/edit_path.py, scripts/push_t_wide_failures.py)."""
+
+from __future__ import annotations
+
+from record_tables import code_cell, minutes, rate, report
+
+from doc_tables.results_rows import _counts, _pooled_counts, run_report
+from doc_tables.tune_notes import TUNE_RECORDS
+from more_framework.eval.metrics import wilson_interval
+
+#: the competence diagnostics of docs/method.md (sweeps/diagnostics/push_t_competence.yaml): (label, record)
+DIAGNOSTICS = [
+    ("full edit, the paper's editing set (40 + 56 demos)", "diag_push_t_full_40_56"),
+    ("retain term only, the paper's editing set", "diag_push_t_retain_only_40_56"),
+    ("full edit, every demonstration (150 + 150)", "diag_push_t_full_150_150"),
+    ("retain term only, every demonstration", "diag_push_t_retain_only_150_150"),
+    ("full edit + anchor to the base (edit.anchor=1), the paper's editing set", "diag_push_t_full_anchor1_40_56"),
+    ("full edit + anchor to the base (edit.anchor=1), every demonstration", "diag_push_t_full_anchor1_150_150"),
+]
+
+
+def _tcr_vs(e: tuple[int, int, int], b: tuple[int, int, int]) -> str:
+    """The edited TCR against the base TCR: the difference and whether their 95 % intervals are disjoint."""
+    lo, hi = wilson_interval(e[1], e[2])
+    blo, bhi = wilson_interval(b[1], b[2])
+    d = 100 * e[1] / e[2] - 100 * b[1] / b[2]
+    rel = "lower, intervals disjoint" if hi < blo else "higher, intervals disjoint" if lo > bhi else \
+        "intervals overlapping"
+    return f"{d:+.1f} ({rel})"
+
+
+def diagnostics_block() -> str:
+    """Where the Push-T edit's competence goes: each diagnostic run's base and edited policy on the evaluation's
+    starts and on the wider starts, from its record."""
+    lines = ["| setting | eval: SR / TCR, base -> edited | wider starts: SR / TCR, base -> edited (95 % CI) "
+             "| wider-start TCR, edited - base | edited rollouts completed per mode (wider) | best step | code |",
+             "|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for label, name in DIAGNOSTICS:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| {label} | not run | | | | | no record |")
+            continue
+        r = run_report(rep)
+        for t in r.targets:
+            if t.base_robust is None or t.edited_robust is None:
+                lines.append(f"| {label} | not run on wider starts | | | | | |")
+                continue
+            b, e, bw, ew = (_counts(x) for x in (t.base, t.edited, t.base_robust, t.edited_robust))
+            modes = "; ".join(", ".join(f"{m} {k}" for m, k in (s.robustness.modes_completed or {}).items())
+                              for s in t.edited.per_seed if s.robustness is not None)
+            best = ", ".join(str(s.edit.get("best_step")) for s in t.edited.per_seed)
+            lines.append(f"| {label} (target {t.label}, {len(t.edited.per_seed)} training seed{'s' if len(t.edited.per_seed) != 1 else ''}) | "
+                         f"{100 * b[0] / b[2]:.0f} / {100 * b[1] / b[2]:.0f} -> {100 * e[0] / e[2]:.0f} / "
+                         f"{100 * e[1] / e[2]:.0f} | {rate(bw[0], bw[2])} / {rate(bw[1], bw[2])} -> "
+                         f"{rate(ew[0], ew[2])} / {rate(ew[1], ew[2])} | {_tcr_vs(ew, bw)} | {modes} | {best} "
+                         f"| {code_cell(rep, notes, name)} |")
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []) + [
+        "", "Command: `more sweep sweeps/diagnostics/push_t_competence.yaml` (each cell's serial command is in its "
+        "record)."])
+
+
+def tune_block() -> str:
+    """Each `more tune` record: every candidate's held-out scores, the rule's threshold and the choice."""
+    parts = []
+    for name in TUNE_RECORDS:
+        rep = report(name)
+        if rep is None:
+            parts.append(f"`{name}`: not run (no record).")
+            continue
+        notes: list[str] = []
+        axes = list(rep["grid"])
+        rule = rep["rule"]
+        targets = [tuple(x["target"]) for x in rep["candidates"][0]["per_target"]]
+        # the redirect score R the record's rule used (records before `--score` used the windows' view)
+        what = ("initial-state share in S" if rule.get("score", "windows") == "initial" else
+                "held-out redirected share")
+        head = ("| " + " | ".join(a.removeprefix("edit.") for a in axes) + f" | {what}, per target "
+                "| redirected, mean | retain loss vs base, mean | best edit step | eligible | chosen |")
+        lines = [f"{rep['task']} ({rep['backbone']}, base {rep['base']}), training seed(s) "
+                 f"{', '.join(map(str, rep['training_seeds']))}, {rep['editing_data']['val_windows']} held-out "
+                 f"windows; code {code_cell(rep, notes, name)}.", "", head,
+                 "|" + "---|" * (len(axes) + 6)]
+        for i, c in enumerate(rep["candidates"]):
+            per = ", ".join(f"{'+'.join(x['target'])} {x['redirected']:.3f}" for x in c["per_target"])
+            steps = ", ".join(str(x["best_step"]) for x in c["per_target"])
+            lines.append("| " + " | ".join(str(c["settings"][a]) for a in axes) + f" | {per} | "
+                         f"{c['redirected']:.3f} | x{c['retain_ratio']:.3f} | {steps} | "
+                         f"{'yes' if i in rule['eligible'] else 'no'} | {'**chosen**' if i == rep['chosen']['index'] else ''} |")
+        lines += ["", f"The base policy's {what}: {rule['redirected_base']:.3f} (targets "
+                  f"{', '.join('+'.join(t) for t in targets)}); eligible from {rule['redirect_threshold']:.3f} "
+                  f"({100 * rule['share']:.0f} % of the way from it to the grid's largest). Chosen: "
+                  f"`{' '.join(rep['chosen']['overrides'])}`. Command: `{rep['_command']}`; "
+                  f"{minutes(rep['timing']['total_s'])}."]
+        parts.append("\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else [])))
+    return "\n\n".join(parts)
+
+
+#: the Push-T records that evaluated wider starts: how the competence proxy of `more tune` (the held-out retain loss
+#: of the selected checkpoint over the base's, from each edit's own held-out checks) sits beside the wider-start TCR
+PROXY_RECORDS = ["push_t_demos", "push_t_gamma0.02", "push_t_anchor1", "push_t_anchor3", "push_t_anchor1_rollouts", *(name for _, name in DIAGNOSTICS)]
+
+
+def diagnostic_script_block(module_name: str) -> str:
+    """The tables a diagnostic script renders from its records (its ``RECORDS`` and ``markdown``)."""
+    import importlib
+
+    mod = importlib.import_module(module_name)
+    parts, notes = [], []
+    for name in mod.RECORDS:
+        rep = report(name)
+        if rep is None:
+            parts.append(f"`{name}`: not run (no record).")
+            continue
+        parts.append(f"`{name}` (code {code_cell(rep, notes, name)}):\n\n{mod.markdown(rep)}")
+    notes = list(dict.fromkeys(notes))
+    return "\n\n".join(parts + (["\n".join(notes)] if notes else []))
+
+
+#: the anchor on the base's rollouts against the anchor on the demonstrations (same gamma, weight, seeds)
+ANCHOR_PAIR = ("push_t_anchor1_rollouts", "push_t_anchor1")
+
+
+def anchor_rollouts_block() -> str:
+    """What the anchor on the base's rollouts did to the wider-start TCR, beside the anchor on the demonstrations and
+    the base, in words that follow the records (pooled counts, 95 % Wilson intervals)."""
+    reps = [report(n) for n in ANCHOR_PAIR]
+    if any(r is None for r in reps):
+        return "Not run: " + ", ".join(f"`{n}`" for n, r in zip(ANCHOR_PAIR, reps) if r is None) + " (no record)."
+    runs = [run_report(r) for r in reps]
+    (k_a, n_a), (k_d, n_d) = [(c[1], c[2]) for c in (_pooled_counts([t.edited_robust for t in r.targets])
+                                                      for r in runs)]
+    kb, nb = _pooled_counts([t.base_robust for t in runs[0].targets])[1:]
+
+    def relation(k1, n1, k2, n2) -> str:
+        (lo1, hi1), (lo2, hi2) = wilson_interval(k1, n1), wilson_interval(k2, n2)
+        word = "below" if k1 / n1 < k2 / n2 else "above" if k1 / n1 > k2 / n2 else "equal to"
+        sep = "intervals overlapping" if lo1 <= hi2 and lo2 <= hi1 else "intervals apart"
+        return f"{word} ({sep})"
+
+    notes: list[str] = []
+    codes = ", ".join(f"`{n}` {code_cell(r, notes, n)}" for n, r in zip(ANCHOR_PAIR, reps))
+    return (f"Wider-start TCR pooled over targets and training seeds: the anchor on the base's rollouts "
+            f"{rate(k_a, n_a)}, {relation(k_a, n_a, k_d, n_d)} the anchor on the demonstrations' windows "
+            f"{rate(k_d, n_d)}, and {relation(k_a, n_a, kb, nb)} the base's {rate(kb, nb)} (records {codes})."
+            + ("\n\n" + "\n".join(dict.fromkeys(notes)) if notes else ""))
+
+
+def proxy_block() -> str:
+    lines = ["| record | edits (targets x training seeds) | held-out retain loss vs base at the kept step, mean "
+             "(range) | wider starts: TCR, base -> edited, pooled (95 % CI) | code |", "|---|---|---|---|---|"]
+    notes: list[str] = []
+    for name in PROXY_RECORDS:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| `{name}` | not run | | | no record |")
+            continue
+        r = run_report(rep)
+        ratios = []
+        for t in r.targets:
+            for ps in t.edited.per_seed:
+                h = {x["step"]: x for x in ps.edit.get("history", [])}
+                best = h.get(ps.edit.get("best_step"))
+                if best and 0 in h and h[0].get("val_retain"):
+                    ratios.append(best["val_retain"] / h[0]["val_retain"])
+        bw = _pooled_counts([t.base_robust for t in r.targets])
+        ew = _pooled_counts([t.edited_robust for t in r.targets])
+        if not ratios or bw is None or ew is None:
+            lines.append(f"| `{name}` | no wider starts or no held-out history | | | {code_cell(rep, notes, name)} |")
+            continue
+        lines.append(f"| `{name}` | {len(ratios)} | x{sum(ratios) / len(ratios):.3f} (x{min(ratios):.3f}-"
+                     f"x{max(ratios):.3f}) | {rate(bw[1], bw[2])} -> {rate(ew[1], ew[2])} | "
+                     f"{code_cell(rep, notes, name)} |")
+    notes = list(dict.fromkeys(notes))
+    return "\n".join(lines + ([""] + notes if notes else []))
