@@ -24,8 +24,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from record_tables import rate  # noqa: E402  (scripts/, the script's own folder)
+
 from more_framework.engine import load_editing_data, loaded_checkpoints, robust_seeds  # noqa: E402
-from more_framework.eval.metrics import rollout_summary, wilson_interval  # noqa: E402
+from more_framework.eval.metrics import rollout_summary  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
 from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
@@ -118,11 +120,6 @@ if __name__ == "__main__":
 RECORDS = ["diag_push_t_edit_path"]
 
 
-def _rate(k: int, n: int) -> str:
-    lo, hi = wilson_interval(k, n)  # in percent
-    return f"{100 * k / n:.0f} ({lo:.0f}-{hi:.0f})" if n else "-"
-
-
 def markdown(rec: dict) -> str:
     """One table per target: at every held-out check, the held-out editing loss (the kept step in bold) and SR / TCR
     from the evaluation's starts and from the wider starts, with their 95 % intervals."""
@@ -143,7 +140,7 @@ def markdown(rec: dict) -> str:
             ev, w = row["eval"], row["wide"]
             step = f"**{row['step']}**" if row["step"] == t["best_step"] else str(row["step"])
             done = ", ".join(f"{m} {n}" for m, n in sorted(w.get("modes_completed", {}).items())) or "none"
-            out.append(f"| {step} | {row['val_loss']:.4f} | {_rate(ev['completed_in_target'], ev['n'])} | "
-                       f"{_rate(ev['completed'], ev['n'])} | {_rate(w['completed_in_target'], w['n'])} | "
-                       f"{_rate(w['completed'], w['n'])} | {done} |")
+            cells = [rate(ev["completed_in_target"], ev["n"], digits=0), rate(ev["completed"], ev["n"], digits=0),
+                     rate(w["completed_in_target"], w["n"], digits=0), rate(w["completed"], w["n"], digits=0)]
+            out.append(f"| {step} | {row['val_loss']:.4f} | {' | '.join(cells)} | {done} |")
     return "\n".join(out)

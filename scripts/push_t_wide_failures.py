@@ -27,8 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from record_tables import rate  # noqa: E402  (scripts/, the script's own folder)
+
 from more_framework.engine import load_editing_data, loaded_checkpoints  # noqa: E402
-from more_framework.eval.metrics import wilson_interval  # noqa: E402
 from more_framework.eval.rollout import rollout_policy, run_expert  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
 from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
@@ -137,9 +138,7 @@ def _rate(rows: list[dict], label: str, what: str = "success") -> str:
     n = len(rows)
     if not n:
         return "-"
-    k = sum(bool(row["rollouts"][label][what]) for row in rows)
-    lo, hi = wilson_interval(k, n)  # in percent
-    return f"{100 * k / n:.0f} ({lo:.0f}-{hi:.0f})"
+    return rate(sum(bool(row["rollouts"][label][what]) for row in rows), n, digits=0)
 
 
 def groups(rec: dict, target: str) -> list[tuple[str, list[dict]]]:
@@ -185,11 +184,9 @@ def markdown(rec: dict) -> str:
         for name, rows in groups(rec, mode or "+".join(t["target"])):
             in_target = [w for w in rows if w["rollouts"][label]["success"]
                          and w["rollouts"][label]["mode"] in t["target"]]
-            n = len(rows)
-            lo, hi = wilson_interval(len(in_target), n) if n else (0, 0)
-            out.append(f"| {name} | {n} | {_rate(rows, 'base')} | {_rate(rows, label)} | "
-                       + (f"{100 * len(in_target) / n:.0f} ({lo:.0f}-{hi:.0f})" if n else "-")
-                       + f" | {_rate(rows, expert) if expert else '-'} | {_coverage(rows, label)} |")
+            out.append(f"| {name} | {len(rows)} | {_rate(rows, 'base')} | {_rate(rows, label)} | "
+                       f"{rate(len(in_target), len(rows), digits=0)} | {_rate(rows, expert) if expert else '-'} | "
+                       f"{_coverage(rows, label)} |")
     return "\n".join(out)
 
 

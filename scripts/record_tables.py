@@ -153,10 +153,13 @@ def dirty_code_files(code: dict) -> list[str]:
     return [f for f in files if not any(o in f for o in outputs)]
 
 
-def rate(k: int, n: int) -> str:
-    """``92.3 (88.1-95.2)``: the rate in percent with its 95 % Wilson interval."""
+def rate(k: int, n: int, digits: int = 1) -> str:
+    """``92.3 (88.1-95.2)``: the rate in percent with its 95 % Wilson interval (``digits`` decimals; ``-`` for
+    no trials)."""
+    if not n:
+        return "-"
     lo, hi = wilson_interval(k, n)
-    return f"{100.0 * k / n:.1f} ({lo:.1f}-{hi:.1f})"
+    return f"{100.0 * k / n:.{digits}f} ({lo:.{digits}f}-{hi:.{digits}f})"
 
 
 def minutes(seconds: float | None) -> str:

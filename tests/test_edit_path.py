@@ -53,4 +53,6 @@ def test_the_edit_path_rolls_out_the_policy_of_every_check_and_leaves_the_edit_a
     assert plain.best_step == t["best_step"]
     md = edit_path.markdown(rec)
     assert md.count("\n| ") == 3 + 1 and f"| **{t['best_step']}** |" in md  # header + 3 checks; the kept one bold
-    assert edit_path._rate(1, 2) == "50 (9-91)"  # the rate and its Wilson interval, both in percent
+    import record_tables
+
+    assert record_tables.rate(1, 2, digits=0) == "50 (9-91)" and record_tables.rate(0, 0) == "-"
