@@ -179,15 +179,43 @@ def markdown(rec: dict) -> str:
         expert = f"expert:{mode}" if mode else None
         out += ["", f"Target {'+'.join(t['target'])} (kept step {t['best_step']}): success in % (95 % CI).", "",
                 "| starts | n | base | edited | edited in the target mode | expert held to the target mode | "
-                "failed edited rollouts: coverage at the end |",
-                "|---|---|---|---|---|---|---|"]
+                "failed base rollouts: coverage at the end | failed edited rollouts: coverage at the end |",
+                "|---|---|---|---|---|---|---|---|"]
         for name, rows in groups(rec, mode or "+".join(t["target"])):
             in_target = [w for w in rows if w["rollouts"][label]["success"]
                          and w["rollouts"][label]["mode"] in t["target"]]
             out.append(f"| {name} | {len(rows)} | {_rate(rows, 'base')} | {_rate(rows, label)} | "
                        f"{rate(len(in_target), len(rows), digits=0)} | {_rate(rows, expert) if expert else '-'} | "
-                       f"{_coverage(rows, label)} |")
-    return "\n".join(out)
+                       f"{_coverage(rows, 'base')} | {_coverage(rows, label)} |")
+    return "\n".join(out + ["", summary(rec)])
+
+
+def summary(rec: dict) -> str:
+    """The pooled reading of the tables: how the edited policies' success compares with the base's and the
+    experts', and how far their failed rollouts got."""
+    rows, labels = rec["rows"], [t["label"] for t in rec["targets"]]
+    n = len(rows) * len(labels)
+    ok = sum(row["rollouts"][lab]["success"] for row in rows for lab in labels)
+    base_ok = sum(row["rollouts"]["base"]["success"] for row in rows)
+    failed = [row["rollouts"][lab]["coverage"] for row in rows for lab in labels if not row["rollouts"][lab]["success"]]
+    same = [(row, lab) for row in rows for lab, t in zip(labels, rec["targets"])
+            if row["rollouts"]["base"]["success"] and row["rollouts"]["base"]["mode"] in t["target"]]
+    same_ok = sum(row["rollouts"][lab]["success"] for row, lab in same)
+    experts = [(row, f"expert:{t['target'][0]}") for row in rows for t in rec["targets"] if len(t["target"]) == 1]
+    exp_ok = sum(row["rollouts"][e]["success"] for row, e in experts)
+    parts = [f"Pooled over the {len(labels)} targets: the edited policies completed {rate(ok, n, digits=0)} % of "
+             f"their rollouts, the base {rate(base_ok, len(rows), digits=0)} %"]
+    if experts:
+        parts.append(f"and the expert held to each target mode {rate(exp_ok, len(experts), digits=0)} %")
+    text = ", ".join(parts) + "."
+    if same:
+        text += (f" From the starts where the base completed the task in the target's own mode, the edited policy "
+                 f"completed {rate(same_ok, len(same), digits=0)} %.")
+    if failed:
+        text += (f" Of the edited policies' {len(failed)} failed rollouts, {sum(c >= 0.8 for c in failed)} ended with "
+                 f"the T covering at least 80 % of the goal (median {np.median(failed):.2f}; success needs more "
+                 f"than {rec['success_coverage']:.2f}).")
+    return text
 
 
 if __name__ == "__main__":
