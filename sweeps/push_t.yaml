@@ -43,6 +43,16 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_anchor1_rollouts
     overrides: [edit.anchor=1.0, "edit.anchor_rollouts={labeler: geometry}", *seeds, *nopub, runtime.threads=1]
+  # issue 17's criterion needs more wider starts than 50 per seed (docs/method.md): 200 each, the spec's edit and
+  # more tune's choice of edit.lr x edit.ema (results/records/tune_push_t_lr_ema.json)
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_wide200
+    overrides: [*seeds, &w200 eval.robustness.seeds=200, *nopub, &t1 runtime.threads=1]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_ema_wide200
+    overrides: [edit.ema=0.999, *seeds, *w200, *nopub, *t1]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -125,7 +125,7 @@ def _table_rows():
     from doc_tables import results_rows as rt
 
     return [*rt.PUSH_T_ROWS, *rt.ABLATION_ROWS, *rt.TAU_ROWS, *rt.GAMMA_ROWS, *rt.WALL_ROWS, *rt.PILLARS_ROWS,
-            *rt.PILLARS_MULTI, *rt.KNIFE_ROWS]
+            *rt.PILLARS_MULTI, *rt.KNIFE_ROWS, *rt.WIDE200_ROWS]
 
 
 def _serial_args(cmd: str) -> tuple[str, str, list[str], list[str], list[str]]:

@@ -91,6 +91,19 @@ GAMMA_ROWS = [
         f"more apply specs/push_t.yaml name=push_t_gamma0.02 {SEEDS} {NOPUB}"),
 ]
 
+# the spec's edit and more tune's choice of edit.lr x edit.ema (tune_push_t_lr_ema), each from 200 wider starts per
+# training seed: 1200 rollouts per policy, enough to resolve the 3-point criterion of docs/method.md
+_W200 = "eval.robustness.seeds=200"
+_PT_W200 = f"more apply specs/push_t.yaml name=push_t_wide200 {SEEDS} {_W200} {NOPUB} runtime.threads=1"
+WIDE200_ROWS = [
+    Row("Original policy", "push_t_wide200", "base", _PT_W200),
+    Row("MoRE (the spec: gamma 0.02)", "push_t_wide200", "edited", _PT_W200),
+    Row("MoRE + EMA of the edited weights (edit.ema=0.999: more tune's choice of lr x EMA; beyond the paper)",
+        "push_t_ema_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_ema_wide200 edit.ema=0.999 {SEEDS} {_W200} {NOPUB} "
+        "runtime.threads=1"),
+]
+
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
 _PW = f"more apply specs/push_wall.yaml name=push_wall_demos {SEEDS} {NOPUB}"
 _PW_CMP = f"more compare specs/push_wall.yaml name=push_wall_compare {SEEDS} --methods cpl,dynaguide"
@@ -357,6 +370,7 @@ def blocks() -> list:
             ("Gate threshold tau (Push-T, editing from demonstrations, gamma 0.005)",
              table(TAU_ROWS, "paper (Push-Wall, gamma 0.002)")),
             ("Redirect weight gamma (Push-T, editing from demonstrations, tau 0.5)", table(GAMMA_ROWS)),
+            ("Wider starts, 200 per training seed (Push-T, editing from demonstrations)", table(WIDE200_ROWS)),
         ]),
         ("maniskill", "## ManiSkill3 tasks (generated)\n\n", [
             ("Push-Wall (Diffusion Policy, 2 -> 1, targets left and right)", table(WALL_ROWS)),

@@ -7,7 +7,7 @@ from record_tables import report
 
 #: the `more tune` records (docs/method.md, "Choosing the edit's settings"): their choice, and which results rows
 #: run it
-TUNE_RECORDS = ["tune_push_t"]
+TUNE_RECORDS = ["tune_push_t", "tune_push_t_lr_ema"]
 
 
 def _spec_value(spec: dict, axis: str):
