@@ -53,6 +53,10 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_ema_wide200
     overrides: [edit.ema=0.999, *seeds, *w200, *nopub, *t1]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_redirect50_wide200
+    overrides: [edit.redirect_until_step=50, *seeds, *w200, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

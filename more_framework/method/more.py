@@ -53,6 +53,9 @@ def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.
         anchor_windows = (a_tr, a_va)
     des_tr, und_tr = data.split_by_target(target, "train")
     des_va, und_va = data.split_by_target(target, "val")
+    until = getattr(cfg, "redirect_until_step", None)
+    if until is not None:  # redirect only where the mode is decided (edit.redirect_until_step)
+        und_tr, und_va = und_tr.subset(und_tr.step < until), und_va.subset(und_va.step < until)
     in_target = target_mask([data.modes.index(m) for m in target], len(data.modes))
     settings = EditSettings(gamma=cfg.gamma, tau=cfg.tau, steps=cfg.steps, lr=cfg.lr,
                             weight_decay=cfg.weight_decay, batch_size=cfg.batch_size, val_every=cfg.val_every,

@@ -66,6 +66,10 @@ class EditSection(_Strict):
     anchor_rollouts: AnchorRollouts | None = Field(
         default=None, description="compute the anchor on desired-mode windows of the base policy's own rollouts "
         "from wider starts instead of the demonstrations' (needs anchor > 0); none: the demonstrations'")
+    redirect_until_step: int | None = Field(
+        default=None, ge=1, description="redirect only the undesired-mode windows that start before this step of "
+        "their episode (where the task's mode is decided; Push-T's geometry rule reads the first 50 steps); none: "
+        "every window, the paper's objective. Beyond the paper (docs/method.md)")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
 

@@ -102,6 +102,10 @@ WIDE200_ROWS = [
         "push_t_ema_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_ema_wide200 edit.ema=0.999 {SEEDS} {_W200} {NOPUB} "
         "runtime.threads=1"),
+    Row("MoRE, redirect only where the mode is decided (edit.redirect_until_step=50: the geometry rule's window; "
+        "beyond the paper)", "push_t_redirect50_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_redirect50_wide200 edit.redirect_until_step=50 {SEEDS} {_W200} "
+        f"{NOPUB}"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
