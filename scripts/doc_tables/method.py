@@ -175,3 +175,34 @@ def proxy_block() -> str:
                      f"{code_cell(rep, notes, name)} |")
     notes = list(dict.fromkeys(notes))
     return "\n".join(lines + ([""] + notes if notes else []))
+
+
+#: issue 17's criterion from 200 wider starts per training seed: (label, record); the base is each record's own
+WIDE200 = [("the spec's edit (gamma 0.02)", "push_t_wide200"),
+           ("+ EMA of the edited weights (edit.ema=0.999, more tune's choice)", "push_t_ema_wide200"),
+           ("redirect only before step 50 (edit.redirect_until_step=50)", "push_t_redirect50_wide200")]
+
+
+def wide200_block() -> str:
+    """Each setting's pooled SR (evaluation starts) and wider-start TCR against the base's, and whether it meets
+    the criterion of docs/method.md (wider TCR >= the base's - 3 and SR >= 95, on the point estimates)."""
+    lines = ["| setting | eval SR pooled (95 % CI) | wider-start TCR pooled (95 % CI) | base's wider-start TCR | "
+             "edited - base | meets TCR >= base - 3 and SR >= 95 | code |", "|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for label, name in WIDE200:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| {label} | not run (`{name}`: no record) | | | | | |")
+            continue
+        run = run_report(rep)
+        ev = _pooled_counts([t.edited for t in run.targets])
+        wide = _pooled_counts([t.edited_robust for t in run.targets])
+        base = _pooled_counts([t.base_robust for t in run.targets])
+        if ev is None or wide is None or base is None:
+            lines.append(f"| {label} | (no wider-start evaluation in `{name}`) | | | | | {code_cell(rep, notes, name)} |")
+            continue
+        sr, tcr, btcr = 100 * ev[0] / ev[2], 100 * wide[1] / wide[2], 100 * base[1] / base[2]
+        ok = tcr >= btcr - 3 and sr >= 95
+        lines.append(f"| {label} | {rate(ev[0], ev[2])} | {rate(wide[1], wide[2])} | {rate(base[1], base[2])} | "
+                     f"{tcr - btcr:+.1f} | {'yes' if ok else 'no'} | {code_cell(rep, notes, name)} |")
+    return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
