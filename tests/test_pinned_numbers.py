@@ -3,8 +3,11 @@ and learning rate taken from the spec's ``edit`` section), compared with the val
 method-agnostic refactor (commit 65c44b9). A change to the training, the edit, the classifier, CPL, the rollouts
 or the report that moves any of these numbers fails here, so a refactor cannot change results silently.
 
-The values are exact for this environment (CPU torch of constraints/cpu.txt, two threads): held-out losses to
-1e-6 relative, counts and rates exactly. A deliberate change of results updates them, and says so in its commit.
+The values hold for this environment (CPU torch of constraints/cpu.txt, two threads): held-out losses to 1e-6
+relative, counts and rates exactly; the base's weights by their names, shapes and dtypes exactly and by their values'
+norms to 1e-5 relative (a bitwise digest of the weights differs between CPU models, whose kernels round differently:
+Intel Xeon and AMD EPYC machines give the same losses to 1e-6 but not the same bits). A deliberate change of results
+updates them, and says so in its commit.
 """
 
 import hashlib
@@ -35,8 +38,10 @@ RUNS = {
     "cpl": ["method.name=cpl", "method.options={val_every: 2, pairs: 2, val_pairs: 4}", "edit.steps=2",
             "edit.lr=3.0e-4"],
 }
-#: the tiny base policy's weights (sha256 over the sorted state dict), trained on 10 generated demonstrations
-BASE_WEIGHTS = "b7b77e7a7ae48b0592c248abc31af4a29be2ea6b378d4324c2ccafb79be48f19"
+#: the tiny base policy's weights, trained on 10 generated demonstrations: sha256 over the sorted names, shapes and
+#: dtypes of its state dict, and the L2 norm and the sum of absolute values of its learned weights (float64)
+BASE_LAYOUT = "8b0471919c285cd51f12029231a3238531138e9ccdf7212725d81b0bc5d04f76"
+BASE_NORMS = {"l2": 27.05806661475699, "l1": 4140.408380406169}
 #: every rollout of these runs ends in the right-hand mode, incomplete (16 steps)
 ROLLOUTS = {"n": 2, "completed": 0, "completed_in_target": 0, "sr": 0.0, "tcr": 0.0, "modes": {"right": 2}}
 PINNED = {
@@ -47,15 +52,17 @@ PINNED = {
 }
 
 
-def _weights_digest(path: Path) -> str:
+def _weights(path: Path) -> tuple[str, dict[str, float]]:
+    """(digest of the state dict's names, shapes and dtypes; L2 norm and sum of |w| over its learned weights)."""
     from safetensors.torch import load_file
 
     sd = load_file(str(path / "model.safetensors"))
     h = hashlib.sha256()
     for k in sorted(sd):
-        h.update(k.encode())
-        h.update(sd[k].contiguous().numpy().tobytes())
-    return h.hexdigest()
+        h.update(f"{k}:{tuple(sd[k].shape)}:{sd[k].dtype};".encode())
+    # the learned weights (the normalisers' statistics, in pixels, would swamp their norms)
+    values = torch.cat([sd[k].double().flatten() for k in sorted(sd) if "normalizer" not in k])
+    return h.hexdigest(), {"l2": float(values.norm()), "l1": float(values.abs().sum())}
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +104,9 @@ def _check(rep: dict, pinned: dict) -> dict:
 
 
 def test_the_tiny_base_policy_is_pinned(base):
-    assert _weights_digest(ZooStore(base / "zoo").resolve("push_t/dp-base@1").path) == BASE_WEIGHTS
+    layout, norms = _weights(ZooStore(base / "zoo").resolve("push_t/dp-base@1").path)
+    assert layout == BASE_LAYOUT
+    assert norms == pytest.approx(BASE_NORMS, rel=1e-5, abs=0)
 
 
 def test_a_more_edit_gives_the_pinned_numbers(base):
