@@ -15,25 +15,19 @@ Writes ``results/records/<record>.json`` (the code fingerprint and the resolved 
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from diagnostic_run import check_record, parser, prepare, write  # noqa: E402
 from record_tables import rate  # noqa: E402  (scripts/, the script's own folder)
 
 from more_framework.engine import load_editing_data, loaded_checkpoints, robust_seeds  # noqa: E402
 from more_framework.eval.metrics import rollout_summary  # noqa: E402
 from more_framework.eval.rollout import rollout_policy  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
-from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
-from more_framework.resolve import resolve_spec  # noqa: E402
-from more_framework.spec.loader import load_spec, spec_to_dict  # noqa: E402
-from more_framework.zoo.provenance import code_fingerprint, environment_info  # noqa: E402
 
 #: the kind of its records
 KIND = "edit_path"
@@ -46,19 +40,8 @@ def rates(task, policy, seeds: list[int], split: str, sample_seed: int, target: 
 
 
 def edit_path(spec_path: str, overrides: list[str], seed: int) -> dict:
-    spec = load_spec(ROOT / spec_path if not Path(spec_path).is_absolute() else spec_path, overrides)
-    if spec.method.name != "more":
-        raise SystemExit(f"{spec_path}: the edit path follows MoRE's edit; method.name is {spec.method.name!r}")
-    if spec.eval.robustness is None:
-        raise SystemExit(f"{spec_path}: the spec has no eval.robustness (the wider starts this diagnostic is for)")
-    if spec.runtime.threads is not None:  # as `more apply` runs with it
-        import torch
-
-        torch.set_num_threads(spec.runtime.threads)
-    r = resolve_spec(spec)
-    code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])  # before any work
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    t0 = time.time()
+    d = prepare(spec_path, overrides, "the edit path")
+    spec, r = d.spec, d.resolved
     base = r.load_base()
     data = load_editing_data(r, spec, base)
     clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=seed)
@@ -80,30 +63,19 @@ def edit_path(spec_path: str, overrides: list[str], seed: int) -> dict:
                  "val_redirect": h.get("val_redirect"), **p} for h, p in zip(checks, path)]
         targets.append({"target": list(target), "best_step": res.best_step, "steps_run": res.steps_run,
                         "path": rows})
-    return {"spec_path": spec_path, "overrides": overrides, "training_seed": seed, "task": r.task.name,
-            "base": r.base_ref, "loaded": loaded_checkpoints(r), "editing_data": data.summary,
+    return {"training_seed": seed, "task": r.task.name, "base": r.base_ref, "loaded": loaded_checkpoints(r),
+            "editing_data": data.summary,
             "classifier": {"val_accuracy": clf.val_accuracy, "best_epoch": clf.best_epoch},
             "eval": {"split": spec.eval.split, "starts": len(narrow), "wide_split": spec.eval.robustness.split,
                      "wide_starts": len(wide)},
-            "targets": targets, "spec": spec_to_dict(spec), "code": code, "environment": environment_info(),
-            "started": started, "wall_s": time.time() - t0, "modules_used": modules_used()}
+            "targets": targets, **d.provenance()}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("spec")
-    ap.add_argument("overrides", nargs="*", help="spec overrides (field=value), as `more apply` takes them")
-    ap.add_argument("--record", required=True, help="record name (results/records/NAME.json)")
-    ap.add_argument("--seed", type=int, default=0, help="the training seed")
-    ap.add_argument("--overwrite-record", action="store_true")
-    ap.add_argument("--records", default=None, help="the records folder (default results/records)")
-    a = ap.parse_args(argv)
-    os.environ.setdefault("MORE_PROGRESS", "0")
-    check_writable(a.record, root=a.records, overwrite=a.overwrite_record)  # before any work
-    if KIND not in KINDS:
-        raise SystemExit(f"record kind {KIND!r} unknown to more_framework.records (kinds: {', '.join(KINDS)})")
+    a = parser(__doc__.splitlines()[0]).parse_args(argv)
+    check_record(KIND, a)  # before any work
     rec = edit_path(a.spec, a.overrides, a.seed)
-    print(f"record: {write_record(rec, KIND, a.record, root=a.records, overwrite=a.overwrite_record)}")
+    write(KIND, rec, a)
     for t in rec["targets"]:
         for row in t["path"]:
             e, w = row["eval"], row["wide"]

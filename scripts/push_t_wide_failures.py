@@ -6,8 +6,8 @@ For one training seed of a Push-T spec (MoRE), the classifier is fitted and the 
 ``--starts`` resets of the spec's wider split (``eval.robustness``, from its seed start: the evaluation's wider starts
 and more after them), the policies with the sampling seed of the training seed. Per start the record keeps the T's
 offset from the symmetric pose, and per rollout its outcome, geometry mode, length and the T's coverage of the goal
-at its last recorded state, one step before the end (gym-pusht's own measure, recomputed from that state). Nothing is chosen from it: it is a
-diagnostic of where the competence goes (docs/method.md).
+at its last recorded state, one step before the end (gym-pusht's own measure, recomputed from that state). Nothing
+is chosen from it: it is a diagnostic of where the competence goes (docs/method.md).
 
     python scripts/push_t_wide_failures.py specs/push_t.yaml --record diag_push_t_wide_failures [--starts 200]
 
@@ -16,10 +16,7 @@ Writes ``results/records/<record>.json``; ``scripts/results_table.py`` renders i
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,16 +24,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from diagnostic_run import check_record, parser, prepare, write  # noqa: E402
 from record_tables import rate  # noqa: E402  (scripts/, the script's own folder)
 
 from more_framework.engine import load_editing_data, loaded_checkpoints  # noqa: E402
 from more_framework.eval.rollout import rollout_policy, run_expert  # noqa: E402
 from more_framework.method.more import edit_policy, fit_mode_classifier  # noqa: E402
-from more_framework.records import KINDS, check_writable, modules_used, write_record  # noqa: E402
-from more_framework.resolve import resolve_spec  # noqa: E402
-from more_framework.spec.loader import load_spec, spec_to_dict  # noqa: E402
-from more_framework.zoo.provenance import code_fingerprint, environment_info  # noqa: E402
 
+#: gym-pusht's success threshold on the coverage (``PushTEnv.success_threshold``)
+SUCCESS_COVERAGE = 0.95
 #: the kind of its records
 KIND = "wide_failures"
 #: the records ``markdown`` renders in docs/method.md (``scripts/results_table.py``)
@@ -46,7 +42,7 @@ RECORDS = ["diag_push_t_wide_failures"]
 def final_coverage(env, state: np.ndarray) -> float:
     """The T's coverage of the goal (gym-pusht's measure) at a raw state ``[agent xy, block xy, angle]``."""
     env.reset(options={"agent": state[:2], "block": state[2:5]})
-    return float(env._env._get_coverage())
+    return env.coverage()
 
 
 def outcome(task, env, episode) -> dict:
@@ -58,20 +54,8 @@ def outcome(task, env, episode) -> dict:
 def wide_failures(spec_path: str, overrides: list[str], seed: int, starts: int) -> dict:
     from more_plugins.push_t import geometry as G
 
-    spec = load_spec(ROOT / spec_path if not Path(spec_path).is_absolute() else spec_path, overrides)
-    if spec.method.name != "more" or spec.task.name != "push_t":
-        raise SystemExit(f"{spec_path}: this diagnostic follows MoRE's edit on push_t "
-                         f"(method {spec.method.name!r}, task {spec.task.name!r})")
-    if spec.eval.robustness is None:
-        raise SystemExit(f"{spec_path}: the spec has no eval.robustness (the wider starts this diagnostic is for)")
-    if spec.runtime.threads is not None:  # as `more apply` runs with it
-        import torch
-
-        torch.set_num_threads(spec.runtime.threads)
-    r = resolve_spec(spec)
-    code = code_fingerprint([r.task, r.backbone, r.extractor, r.labeler, r.method])  # before any work
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    t0 = time.time()
+    d = prepare(spec_path, overrides, "this diagnostic", task="push_t")
+    spec, r = d.spec, d.resolved
     split = spec.eval.robustness.split
     seed_start = spec.eval.robustness.seed_start
     seeds = list(range(seed_start, seed_start + starts))
@@ -102,43 +86,28 @@ def wide_failures(spec_path: str, overrides: list[str], seed: int, starts: int) 
                                   description=f"{label} (wide)"))
         targets.append({"target": list(target), "label": label, "best_step": res.best_step})
     env.close()
-    return {"spec_path": spec_path, "overrides": overrides, "training_seed": seed, "task": r.task.name,
-            "base": r.base_ref, "loaded": loaded_checkpoints(r), "editing_data": data.summary,
-            "split": split, "seed_start": seed_start, "starts": starts,
-            "success_coverage": 0.95, "max_episode_steps": r.task.max_episode_steps,
-            "targets": targets, "modes": list(r.task.modes), "rows": rows, "spec": spec_to_dict(spec),
-            "code": code, "environment": environment_info(), "started": started, "wall_s": time.time() - t0,
-            "modules_used": modules_used()}
+    return {"training_seed": seed, "task": r.task.name, "base": r.base_ref, "loaded": loaded_checkpoints(r),
+            "editing_data": data.summary, "split": split, "seed_start": seed_start, "starts": starts,
+            "success_coverage": SUCCESS_COVERAGE, "max_episode_steps": r.task.max_episode_steps,
+            "targets": targets, "modes": list(r.task.modes), "rows": rows, **d.provenance()}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("spec")
-    ap.add_argument("overrides", nargs="*", help="spec overrides (field=value), as `more apply` takes them")
-    ap.add_argument("--record", required=True, help="record name (results/records/NAME.json)")
-    ap.add_argument("--seed", type=int, default=0, help="the training seed")
+    ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=200, help="wider starts, from the split's seed start")
-    ap.add_argument("--overwrite-record", action="store_true")
-    ap.add_argument("--records", default=None, help="the records folder (default results/records)")
     a = ap.parse_args(argv)
     if a.starts < 1:
         raise SystemExit("--starts must be at least 1")
-    os.environ.setdefault("MORE_PROGRESS", "0")
-    check_writable(a.record, root=a.records, overwrite=a.overwrite_record)  # before any work
-    if KIND not in KINDS:
-        raise SystemExit(f"record kind {KIND!r} unknown to more_framework.records (kinds: {', '.join(KINDS)})")
+    check_record(KIND, a)  # before any work
     rec = wide_failures(a.spec, a.overrides, a.seed, a.starts)
-    print(f"record: {write_record(rec, KIND, a.record, root=a.records, overwrite=a.overwrite_record)}")
+    write(KIND, rec, a)
     print(markdown(rec))
     return 0
 
 
 # ------------------------------------------------------------------------------------------------ the tables
-def _rate(rows: list[dict], label: str, what: str = "success") -> str:
-    n = len(rows)
-    if not n:
-        return "-"
-    return rate(sum(bool(row["rollouts"][label][what]) for row in rows), n, digits=0)
+def _rate(rows: list[dict], label: str) -> str:
+    return rate(sum(bool(row["rollouts"][label]["success"]) for row in rows), len(rows), digits=0)
 
 
 def groups(rec: dict, target: str) -> list[tuple[str, list[dict]]]:

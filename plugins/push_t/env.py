@@ -77,6 +77,10 @@ class PushTBenchmarkEnv(gym.Env):
     def render(self):
         return self._env.render()
 
+    def coverage(self) -> float:
+        """The share of the goal the T covers now (gym-pusht's measure; success is more than 0.95)."""
+        return float(self._env._get_coverage())
+
     def close(self):
         self._env.close()
 

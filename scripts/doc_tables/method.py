@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from record_tables import code_cell, minutes, rate, report
 
-from doc_tables.results_rows import _counts, _pooled_counts, run_report
+from doc_tables.results_rows import pooled_counts, rate_counts, run_report
 from doc_tables.tune_notes import TUNE_RECORDS
 from more_framework.eval.metrics import wilson_interval
 
@@ -47,7 +47,7 @@ def diagnostics_block() -> str:
             if t.base_robust is None or t.edited_robust is None:
                 lines.append(f"| {label} | not run on wider starts | | | | | |")
                 continue
-            b, e, bw, ew = (_counts(x) for x in (t.base, t.edited, t.base_robust, t.edited_robust))
+            b, e, bw, ew = (rate_counts(x) for x in (t.base, t.edited, t.base_robust, t.edited_robust))
             modes = "; ".join(", ".join(f"{m} {k}" for m, k in (s.robustness.modes_completed or {}).items())
                               for s in t.edited.per_seed if s.robustness is not None)
             best = ", ".join(str(s.edit.get("best_step")) for s in t.edited.per_seed)
@@ -130,9 +130,9 @@ def anchor_rollouts_block() -> str:
     if any(r is None for r in reps):
         return "Not run: " + ", ".join(f"`{n}`" for n, r in zip(ANCHOR_PAIR, reps) if r is None) + " (no record)."
     runs = [run_report(r) for r in reps]
-    (k_a, n_a), (k_d, n_d) = [(c[1], c[2]) for c in (_pooled_counts([t.edited_robust for t in r.targets])
+    (k_a, n_a), (k_d, n_d) = [(c[1], c[2]) for c in (pooled_counts([t.edited_robust for t in r.targets])
                                                       for r in runs)]
-    kb, nb = _pooled_counts([t.base_robust for t in runs[0].targets])[1:]
+    kb, nb = pooled_counts([t.base_robust for t in runs[0].targets])[1:]
 
     def relation(k1, n1, k2, n2) -> str:
         (lo1, hi1), (lo2, hi2) = wilson_interval(k1, n1), wilson_interval(k2, n2)
@@ -165,8 +165,8 @@ def proxy_block() -> str:
                 best = h.get(ps.edit.get("best_step"))
                 if best and 0 in h and h[0].get("val_retain"):
                     ratios.append(best["val_retain"] / h[0]["val_retain"])
-        bw = _pooled_counts([t.base_robust for t in r.targets])
-        ew = _pooled_counts([t.edited_robust for t in r.targets])
+        bw = pooled_counts([t.base_robust for t in r.targets])
+        ew = pooled_counts([t.edited_robust for t in r.targets])
         if not ratios or bw is None or ew is None:
             lines.append(f"| `{name}` | no wider starts or no held-out history | | | {code_cell(rep, notes, name)} |")
             continue
@@ -195,9 +195,9 @@ def wide200_block() -> str:
             lines.append(f"| {label} | not run (`{name}`: no record) | | | | | |")
             continue
         run = run_report(rep)
-        ev = _pooled_counts([t.edited for t in run.targets])
-        wide = _pooled_counts([t.edited_robust for t in run.targets])
-        base = _pooled_counts([t.base_robust for t in run.targets])
+        ev = pooled_counts([t.edited for t in run.targets])
+        wide = pooled_counts([t.edited_robust for t in run.targets])
+        base = pooled_counts([t.base_robust for t in run.targets])
         if ev is None or wide is None or base is None:
             lines.append(f"| {label} | (no wider-start evaluation in `{name}`) | | | | | {code_cell(rep, notes, name)} |")
             continue

@@ -181,15 +181,16 @@ class Cells:
         return tuple(sum(v[i] for v in self.per.values()) for i in range(3))
 
 
-def _counts(d) -> tuple[int, int, int]:
+def rate_counts(d) -> tuple[int, int, int]:
+    """(in S, completed, n) of one rate row."""
     return int(d["completed_in_target"]), int(d["completed"]), int(d["n"])
 
 
-def _pooled_counts(rates: list | None) -> tuple[int, int, int] | None:
+def pooled_counts(rates: list | None) -> tuple[int, int, int] | None:
     """(in S, completed, n) of several rate rows together; None when there are none or one is missing."""
     if not rates or any(x is None for x in rates):
         return None
-    return tuple(sum(_counts(x)[i] for x in rates) for i in range(3))
+    return tuple(sum(rate_counts(x)[i] for x in rates) for i in range(3))
 
 
 def _latency_of(lat: Latency | None) -> str:
@@ -215,7 +216,7 @@ def cells(row: Row) -> Cells | None:
     if any(r is None for r in reps):
         return None
     if row.kind == "train":
-        per = {label: _counts(m) for r in reps for label, m in r["metrics"]["targets"].items()}
+        per = {label: rate_counts(m) for r in reps for label, m in r["metrics"]["targets"].items()}
         return Cells(per, reps, "", sum(r.get("wall_s", 0.0) for r in reps))
     if row.kind.startswith("compare:"):
         c = CompareReport.model_validate(reps[0])
@@ -224,12 +225,12 @@ def cells(row: Row) -> Cells | None:
             return None
         lat = f"{x.latency_ratio:.2f}" if x.latency_ratio else ""
         wide = list(x.per_target_robust.values()) if x.per_target_robust else None
-        return Cells({k: _counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s, _pooled_counts(wide))
+        return Cells({k: rate_counts(v) for k, v in x.per_target.items()}, reps, lat, c.wall_s, pooled_counts(wide))
     r = run_report(reps[0])
     kind = "base" if row.kind == "base" else "edited"
-    per = {t.label: _counts(getattr(t, kind)) for t in r.targets}
+    per = {t.label: rate_counts(getattr(t, kind)) for t in r.targets}
     lat = "1.00" if kind == "base" else _latency_of(r.latency)
-    return Cells(per, reps, lat, r.timing.get("total_s"), _pooled_counts([getattr(t, f"{kind}_robust")
+    return Cells(per, reps, lat, r.timing.get("total_s"), pooled_counts([getattr(t, f"{kind}_robust")
                                                                           for t in r.targets]))
 
 
