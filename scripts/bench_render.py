@@ -254,7 +254,43 @@ def plot_overhead(out: dict, path: Path) -> Path:
     return path
 
 
+def render_frozen_inputs(out: dict, name: str) -> str:
+    """The page of a `benchmarks/bench_frozen_inputs.py` record: an image-DP edit step with the frozen encoder's
+    features cached in the windows against the same step recomputing them."""
+    m = out["machine"]
+    notes: list[str] = []
+    commit = code_cell(out, notes, name) if out.get("code") else "not recorded"
+    plain, cached = out["median_step_s_recomputed"], out["median_step_s_cached"]
+    quick = " A `--quick` run (a check of the script, not a result)." if out.get("quick") else ""
+    agree = abs(out["first_loss_cached"] - out["first_loss_recomputed"]) <= 1e-4 * abs(out["first_loss_recomputed"])
+    per_window = out["cache_s"] / (2 * out["windows_per_term"])
+    breakeven = out["cache_s"] / (plain - cached) if plain > cached else None
+    md = [
+        f"# Benchmark `{name}`: an image Diffusion Policy's edit step with its frozen encoder's features cached", "",
+        f"Machine: {m['cpu']}, {m['cpus']} cores, {m['torch_threads']} torch threads, torch {m['torch']} (1-minute "
+        f"load average {m['load_average_1min_at_start']:.1f} at the start, {m['load_average_1min_at_end']:.1f} at "
+        f"the end: wall times include any concurrent work). Architecture of `{out['config_from']}` "
+        f"({out['parameters'] / 1e6:.2f} M parameters, {out['encoder_parameters'] / 1e6:.2f} M of them in the "
+        f"encoder), fresh weights, synthetic windows of {out['frames_per_window']} frames. Command: "
+        f"`{out['command']}` ({out['date']}; code {commit}).{quick}", "",
+        "| quantity | value |", "|---|---|",
+        f"| edit step, encoder recomputed (retain + redirect + anchor, batch {out['batch_size_per_term']} per term; "
+        f"median of {len(out['step_s_recomputed'])}, before and after the cached steps) | {plain:.2f} s |",
+        f"| edit step, features read from the windows (median of {len(out['step_s_cached'])}) | {cached:.2f} s |",
+        f"| **speed-up of a step** | **x{plain / cached:.1f}** |",
+        f"| computing the features once, {2 * out['windows_per_term']} windows | {out['cache_s']:.1f} s "
+        f"({1e3 * per_window:.1f} ms per window) |",
+        "| the cache has paid for itself after | "
+        + (f"{breakeven:.1f} steps |" if breakeven is not None else "never (no step is faster) |"),
+        f"| first step's loss, recomputed / cached | {out['first_loss_recomputed']:.6f} / "
+        f"{out['first_loss_cached']:.6f} ({'the same to 1e-4' if agree else 'they differ'}) |",
+    ]
+    return "\n".join(md + ([""] + notes if notes else [])) + "\n"
+
+
 def render(out: dict, name: str) -> str:
+    if out.get("benchmark") == "frozen_inputs":
+        return render_frozen_inputs(out, name)
     if out.get("benchmark") == "pi05_gpu_edit":
         return render_pi05_gpu(out, name)
     if out.get("benchmark") == "overhead":

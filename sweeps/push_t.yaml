@@ -57,6 +57,15 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_redirect50_wide200
     overrides: [edit.redirect_until_step=50, *seeds, *w200, *nopub]
+  # the anchor (weight 1, fixed before any run), alone and with the redirect window, from 200 wider starts per seed
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_anchor1_wide200
+    overrides: [edit.anchor=1.0, *seeds, *w200, *nopub, *t1]
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_anchor1_redirect50_wide200
+    overrides: [edit.anchor=1.0, edit.redirect_until_step=50, *seeds, *w200, *nopub, *t1]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

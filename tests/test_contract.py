@@ -28,6 +28,7 @@ def test_the_built_in_backbones_pass(push_t):
     text = "\n".join(rep.checks)
     assert "predict_action_chunk -> (2, 8, 2)" in text and "bc_loss -> (2,)" in text
     assert "save/load round trip" in text and "features -> (2, " in text
+    assert "frozen_inputs -> none" in text  # a state-only Diffusion Policy has no frozen part to cache
 
 
 def test_the_vla_passes():

@@ -36,6 +36,16 @@ class Windows:
         return Windows({k: take(v, m) for k, v in self.obs.items()}, self.action[m], self.episode[m],
                        self.step[m], self.mode[m])
 
+    def with_obs(self, extra: dict[str, torch.Tensor]) -> Windows:
+        """The same windows with more observation entries (``(N, ...)`` each); an existing key is refused."""
+        clash = sorted(set(extra) & set(self.obs))
+        if clash:
+            raise ValueError(f"observation entries {clash} exist already")
+        bad = {k: len(v) for k, v in extra.items() if len(v) != len(self)}
+        if bad:
+            raise ValueError(f"observation entries {bad} do not have one row per window ({len(self)})")
+        return Windows({**self.obs, **extra}, self.action, self.episode, self.step, self.mode)
+
 
 def make_windows(episodes: list[Episode], n_obs_steps: int, horizon: int,
                  modes: list[int] | None = None, obs_keys: list[str] | None = None) -> Windows:

@@ -73,6 +73,28 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
     return terms
 
 
+@torch.no_grad()
+def with_frozen_inputs(policy: Policy, windows: Windows, batch_size: int = 256) -> Windows:
+    """``windows`` with the entries of :meth:`Policy.frozen_inputs` added (computed in eval mode, on the CPU), or
+    ``windows`` itself when the policy gives none (or, written before the method existed, does not have it)."""
+    frozen_inputs = getattr(policy, "frozen_inputs", None)
+    if frozen_inputs is None or not len(windows):
+        return windows
+    was_training = policy.training
+    policy.eval()
+    try:
+        parts: dict[str, list[torch.Tensor]] = {}
+        for i in range(0, len(windows), batch_size):
+            out = frozen_inputs(windows.batch(torch.arange(i, min(i + batch_size, len(windows))))["obs"])
+            if not out:
+                return windows
+            for k, v in out.items():
+                parts.setdefault(k, []).append(v.detach().cpu())
+    finally:
+        policy.train(was_training)
+    return windows.with_obs({k: torch.cat(v) for k, v in parts.items()})
+
+
 def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
              des_train: Windows, undes_train: Windows, des_val: Windows, undes_val: Windows,
              in_target: torch.Tensor, settings: EditSettings, seed: int = 0,
@@ -97,6 +119,11 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     if device.type != "cpu":  # where the features are computed (runtime.device)
         classifier = copy.deepcopy(classifier).to(device)
     params = [p for p in policy.parameters() if p.requires_grad]
+    # what the frozen parts compute from each window (a frozen image encoder's features), once instead of every step
+    des_train, undes_train, des_val, undes_val = (with_frozen_inputs(policy, w)
+                                                  for w in (des_train, undes_train, des_val, undes_val))
+    if anchor_windows is not None:
+        anchor_windows = tuple(with_frozen_inputs(policy, w) for w in anchor_windows)
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
 

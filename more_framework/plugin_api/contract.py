@@ -158,6 +158,45 @@ def check_bc_loss(policy, batch: dict, params, plugin: str, report: ContractRepo
     report.checks.append(f"{plugin}: bc_loss -> ({BATCH},), gradients reach the editable parameters")
 
 
+def check_frozen_inputs(policy, batch: dict, params, plugin: str, report: ContractReport) -> None:
+    """``frozen_inputs`` (optional): entries with one row per sample, new keys, and the same loss with them as
+    without, with the non-editable weights frozen as an edit freezes them."""
+    if not hasattr(policy, "frozen_inputs"):  # a policy that does not subclass Policy, written before it existed
+        report.checks.append(f"{plugin}: frozen_inputs -> none (not defined; nothing cached for edits)")
+        return
+    editable = {id(p) for p in params}
+    flags = [(p, p.requires_grad) for p in policy.parameters()]
+    for p in policy.parameters():
+        p.requires_grad_(id(p) in editable)
+    try:
+        with torch.no_grad():
+            extra = policy.frozen_inputs(batch["obs"])
+        if not extra:
+            report.checks.append(f"{plugin}: frozen_inputs -> none (nothing cached for edits)")
+            return
+        if not isinstance(extra, dict):
+            raise _fail(plugin, "frozen_inputs", "a dict of observation entries", type(extra).__name__)
+        clash = sorted(set(extra) & set(batch["obs"]))
+        bad = {k: _shape(v) for k, v in extra.items() if not isinstance(v, torch.Tensor) or len(v) != BATCH}
+        if clash or bad:
+            raise _fail(plugin, "frozen_inputs", f"new entries with {BATCH} rows", f"existing keys {clash}" if clash
+                        else f"{bad}")
+        policy.train()
+        try:
+            plain = policy.bc_loss(batch, generator=torch.Generator().manual_seed(0)).detach()
+            cached = policy.bc_loss({**batch, "obs": {**batch["obs"], **extra}},
+                                    generator=torch.Generator().manual_seed(0)).detach()
+        finally:
+            policy.eval()
+        if not torch.allclose(cached, plain, rtol=1e-4, atol=1e-6):
+            raise _fail(plugin, "frozen_inputs", "the same bc_loss with the cached entries as without",
+                        f"a largest difference of {float((cached - plain).abs().max()):.3g}")
+        report.checks.append(f"{plugin}: frozen_inputs -> {sorted(extra)}, the same loss with them")
+    finally:
+        for p, flag in flags:
+            p.requires_grad_(flag)
+
+
 def check_features(extractor, policy, batch: dict, params, plugin: str, report: ContractReport) -> int:
     name = f"feature extractor {extractor.name!r}"
     if not _takes_generator(extractor.features):
@@ -231,6 +270,7 @@ def check_contract(task, backbone, extractor, policy, split: str = "eval", batch
         policy.eval()
         check_actions(policy, batch, plugin, report)
         check_bc_loss(policy, batch, params, plugin, report)
+        check_frozen_inputs(policy, batch, params, plugin, report)
         check_features(extractor, policy, batch, params, plugin, report)
     finally:
         for p, flag in flags:

@@ -197,6 +197,15 @@ class Policy(nn.Module):
         between the two reverse processes). Optional: a backbone without it cannot run an edit with an anchor."""
         raise NotImplementedError(f"{type(self).__name__} has no anchor_loss: edit.anchor needs one")
 
+    def frozen_inputs(self, obs: dict) -> dict[str, torch.Tensor]:
+        """What this policy computes from an observation window with weights that stay fixed while it is edited (a
+        frozen image encoder's features), as extra observation entries ``(B, ...)`` that its losses read instead of
+        recomputing them. An edit computes them once for every editing window, with the policy in eval mode and
+        no gradient, and adds them to the windows' observations; a policy must use an entry only while it still
+        matches its own weights (name it after a digest of them) and those weights take no gradient, and must
+        give the same losses with and without it. Optional: the default has none (nothing is cached)."""
+        return {}
+
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
         """The unchanged inference call: observation history ``(B, n_obs, ...)`` -> actions ``(B, n, A)``."""
         raise NotImplementedError

@@ -6,6 +6,8 @@ The model (``ConditionalUnet1D``), the noise schedulers (diffusers' ``DDPMSchedu
 
 from __future__ import annotations
 
+import hashlib
+
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
@@ -24,6 +26,10 @@ def _draw(fn, shape_args: tuple, generator: torch.Generator | None, device: torc
     :meth:`Policy.draw_noise` (the same stream), this for the other draws (diffusion steps)."""
     gdev = generator.device if generator is not None else device
     return fn(*shape_args, generator=generator, device=gdev, **kw).to(device)
+
+
+#: the observation entries :meth:`DiffusionPolicy.frozen_inputs` adds begin with it
+FROZEN = "frozen."
 
 
 class DiffusionPolicy(Policy):
@@ -72,16 +78,51 @@ class DiffusionPolicy(Policy):
 
     def image_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, n_obs_steps, len(image_keys) * image_feature_dim)``: each image key's uint8 HWC frames (or floats
-        in [0, 1]) scaled to [-1, 1], channels first, through the shared encoder."""
+        in [0, 1]) scaled to [-1, 1], channels first, through the shared encoder; read from the entries of
+        :meth:`frozen_inputs` instead where ``obs`` has them for this encoder's weights and they need no gradient."""
         s = self.n_obs_steps
+        cached = self._frozen_prefix() if any(k.startswith(FROZEN) for k in obs) and self._encoder_fixed() else None
         feats = []
         for k in self.config.image_keys:
-            x = obs[k][:, :s].to(self.device)
-            x = x.float() / 255.0 if not x.is_floating_point() else x.float()
-            b = x.shape[0]
-            x = (2.0 * x - 1.0).permute(0, 1, 4, 2, 3).flatten(0, 1)  # (B * S, 3, H, W)
-            feats.append(self.image_encoder(x).reshape(b, s, -1))
+            if cached is not None and cached + k in obs:
+                feats.append(obs[cached + k][:, :s].to(self.device).float())
+                continue
+            feats.append(self._encode(obs[k][:, :s]))
         return torch.cat(feats, dim=-1)
+
+    def _encode(self, frames: torch.Tensor) -> torch.Tensor:
+        """``(B, S, H, W, 3)`` frames -> ``(B, S, image_feature_dim)``."""
+        x = frames.to(self.device)
+        x = x.float() / 255.0 if not x.is_floating_point() else x.float()
+        b, s = x.shape[:2]
+        x = (2.0 * x - 1.0).permute(0, 1, 4, 2, 3).flatten(0, 1)  # (B * S, 3, H, W)
+        return self.image_encoder(x).reshape(b, s, -1)
+
+    def frozen_inputs(self, obs: dict) -> dict[str, torch.Tensor]:
+        """The image encoder's features of each image key (an edit leaves the encoder frozen), under a name that
+        holds a digest of the encoder's weights: another encoder, or this one once changed, does not read them."""
+        if not self.config.image_keys:
+            return {}
+        prefix = self._frozen_prefix()
+        with torch.no_grad():
+            return {prefix + k: self._encode(obs[k][:, : self.n_obs_steps]) for k in self.config.image_keys}
+
+    def _encoder_fixed(self) -> bool:
+        """Whether the encoder's output can come from a cache: no gradient into it (frozen, or none recorded)."""
+        return not (torch.is_grad_enabled() and any(p.requires_grad for p in self.image_encoder.parameters()))
+
+    def _frozen_prefix(self) -> str:
+        """``frozen.<digest of the encoder's weights>.``; the digest is recomputed only when a weight tensor was
+        replaced or changed in place (its storage or version counter)."""
+        tensors = self.image_encoder.state_dict()
+        key = tuple((t.data_ptr(), t._version) for t in tensors.values())
+        if getattr(self, "_digest_key", None) != key:
+            h = hashlib.sha256()
+            for name, t in tensors.items():
+                h.update(name.encode())
+                h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+            self._digest_key, self._digest = key, h.hexdigest()[:16]
+        return f"{FROZEN}{self._digest}."
 
     def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """The policy condition ``c_t``: the normalised observation history (and, with image keys, the encoder's

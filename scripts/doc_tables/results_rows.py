@@ -106,6 +106,14 @@ WIDE200_ROWS = [
         "beyond the paper)", "push_t_redirect50_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_redirect50_wide200 edit.redirect_until_step=50 {SEEDS} {_W200} "
         f"{NOPUB}"),
+    Row("MoRE + anchor to the base (edit.anchor=1, its weight fixed before any run; beyond the paper)",
+        "push_t_anchor1_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_anchor1_wide200 edit.anchor=1.0 {SEEDS} {_W200} {NOPUB} "
+        "runtime.threads=1"),
+    Row("MoRE + anchor to the base, redirect only before step 50 (edit.anchor=1, edit.redirect_until_step=50; "
+        "beyond the paper)", "push_t_anchor1_redirect50_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_anchor1_redirect50_wide200 edit.anchor=1.0 "
+        f"edit.redirect_until_step=50 {SEEDS} {_W200} {NOPUB} runtime.threads=1"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
