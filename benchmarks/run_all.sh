@@ -6,3 +6,4 @@ cd "$(dirname "$0")/.."
 .venv/bin/python benchmarks/bench_edit.py specs/knife_handover.yaml handle_first knife_handover --overwrite
 .venv/bin/python benchmarks/bench_overhead.py specs/push_t.yaml left overhead_push_t --overwrite
 .venv/bin/python benchmarks/bench_distributed_eval.py --overwrite
+.venv/bin/python benchmarks/bench_frozen_inputs.py frozen_inputs_quadruped --overwrite

@@ -135,3 +135,26 @@ def test_the_contract_checks_the_cache(policy):
     bad.load_state_dict(policy.state_dict())
     with pytest.raises(ContractError, match="frozen_inputs"):
         check_contract(None, backbone, fx, bad, batch=batch)
+
+
+def test_the_classifier_features_read_the_encoder_once_per_window(policy, monkeypatch):
+    """Several feature draws per window (diffusion steps and noise) share one pass of the frozen encoder."""
+    from types import SimpleNamespace
+
+    from more_framework.data.editing import EditingData
+    from more_framework.method.more import fit_mode_classifier
+    from more_plugins.diffusion_policy.vision import RgbEncoder
+
+    def both(seed):
+        a, b = windows(6, 0, seed), windows(6, 1, seed + 1)
+        return Windows({k: torch.cat([a.obs[k], b.obs[k]]) for k in a.obs}, torch.cat([a.action, b.action]),
+                       torch.arange(12), torch.arange(12), torch.cat([a.mode, b.mode]))
+
+    data = EditingData([], [], ["left", "right"], [], [], both(10), both(20), {}, "")
+    cfg = SimpleNamespace(feature_draws=3, hidden=8, blocks=1, lr=1e-3, weight_decay=0.0, batch_size=8,
+                          max_epochs=1, patience=1)
+    frames = []
+    original = RgbEncoder.forward
+    monkeypatch.setattr(RgbEncoder, "forward", lambda self, x: frames.append(len(x)) or original(self, x))
+    fit_mode_classifier(DPActionReconstruction(), policy, data, cfg, seed=0)
+    assert sum(frames) == (12 + 12) * 2  # every window's 2 frames once, not once per draw

@@ -8,7 +8,7 @@ from ..data.editing import EditingData
 from ..data.windows import Windows
 from ..plugin_api.interfaces import FeatureExtractor, Policy
 from .classifier import ClassifierResult, train_classifier
-from .edit import EditResult, EditSettings, run_edit
+from .edit import EditResult, EditSettings, run_edit, with_frozen_inputs
 from .losses import target_mask
 
 
@@ -30,9 +30,11 @@ def cache_features(extractor: FeatureExtractor, policy: Policy, windows: Windows
 
 def fit_mode_classifier(extractor: FeatureExtractor, base: Policy, data: EditingData, cfg, seed: int
                         ) -> ClassifierResult:
-    """Train g_phi on features of the original policy (cached), select by held-out loss, freeze it."""
-    x_tr, y_tr = cache_features(extractor, base, data.train, cfg.feature_draws, seed)
-    x_va, y_va = cache_features(extractor, base, data.val, cfg.feature_draws, seed + 1)
+    """Train g_phi on features of the original policy (cached), select by held-out loss, freeze it. What the
+    policy's frozen parts compute is computed once per window (:meth:`Policy.frozen_inputs`), not once per draw."""
+    train, val = (with_frozen_inputs(base, w) if cfg.feature_draws > 1 else w for w in (data.train, data.val))
+    x_tr, y_tr = cache_features(extractor, base, train, cfg.feature_draws, seed)
+    x_va, y_va = cache_features(extractor, base, val, cfg.feature_draws, seed + 1)
     return train_classifier(x_tr, y_tr, x_va, y_va, len(data.modes), hidden=cfg.hidden, blocks=cfg.blocks,
                             lr=cfg.lr, weight_decay=cfg.weight_decay, batch_size=cfg.batch_size,
                             max_epochs=cfg.max_epochs, patience=cfg.patience, seed=seed)
