@@ -59,6 +59,9 @@ class _Scalar(torch.nn.Module):
     def editable_parameters(self):
         return [] if self.rule == "no_editable" else self.inner.editable_parameters()
 
+    def trainable_group(self, name):
+        return self.inner.trainable_group(name)
+
 
 @pytest.mark.parametrize("rule, message", [
     ("scalar_loss", "bc_loss: expected the per-sample loss, a float tensor of shape (2,)"),

@@ -264,3 +264,31 @@ def test_random_crops_only_while_the_encoder_itself_trains():
     torch.testing.assert_close(enc._centre_crop(x), centre)
     with pytest.raises(ValueError, match="crop_shape must be"):
         DiffusionPolicyBackbone().build({**TINY, "crop_shape": [40, 40]}, obs_shapes=IMAGE_SHAPES, action_dim=2)
+
+
+def test_parameter_groups_split_the_unet_and_restrict_an_edit(policy):
+    """``runtime.trainable`` may name parts of the UNet: disjoint groups whose union is what MoRE edits."""
+    from more_framework.runtime import finalize_policy, prepare_policy
+    from more_framework.spec.schema import RuntimeSection
+
+    groups = DiffusionPolicyBackbone.trainable_groups
+    ids = {g: [id(p) for p in policy.trainable_group(g)] for g in groups}
+    every = [i for g in groups for i in ids[g]]
+    assert all(ids.values()) and len(every) == len(set(every))  # non-empty, disjoint
+    assert set(every) == {id(p) for p in policy.editable_parameters()}
+    names = {id(p): n for n, p in policy.named_parameters()}
+    assert all(".cond_encoder." in names[i] for i in ids["film"])
+    assert not any(".cond_encoder." in names[i] for g in groups if g != "film" for i in ids[g])
+    with pytest.raises(KeyError):
+        policy.trainable_group("vision")
+    # an edit step on the FiLM projections alone changes those and nothing else
+    rt = prepare_policy(policy, RuntimeSection(trainable="film"))
+    opt = torch.optim.SGD(rt.editable_parameters(), lr=0.1)
+    g = torch.Generator().manual_seed(0)
+    b = {"obs": {"state": torch.randn(4, 2, 5, generator=g)}, "action": torch.randn(4, 8, 2, generator=g)}
+    rt.bc_loss(b, generator=g).mean().backward()
+    opt.step()
+    edited = finalize_policy(rt, policy, {})
+    before, after = policy.state_dict(), edited.state_dict()
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert changed and all(".cond_encoder." in k for k in changed)

@@ -164,7 +164,7 @@ def test_what_the_backbone_cannot_do_is_refused_at_resolve():
                                         "runtime.dtype=float16"]))
     msg = str(e.value)
     assert "runtime.trainable: backbone 'diffusion_policy' has no parameter group 'action_expert'; allowed: " \
-           "editable, all" in msg
+           "editable, all, film, step_encoder, down, mid, up, final" in msg
     assert "runtime.gradient_checkpointing: backbone 'diffusion_policy' does not support it" in msg
     assert "runtime.dtype: float16 would train the weights themselves in half precision" in msg
     # π0.5 has the groups and checkpointing; float16 is allowed with LoRA (the adapters train in float32)

@@ -102,7 +102,7 @@ def check_groups(backbone, policy, plugin: str, report: ContractReport) -> None:
     for name in names:
         try:
             params = list(policy.trainable_group(name))
-        except (KeyError, NotImplementedError):
+        except (KeyError, NotImplementedError, AttributeError):
             raise _fail(plugin, "trainable_group", f"the parameters of group {name!r} (Backbone.trainable_groups)",
                         "no such group") from None
         if not params or any(id(p) not in own for p in params):

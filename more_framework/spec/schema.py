@@ -72,7 +72,8 @@ class RuntimeSection(_Strict):
                                          "(backbones that support it)")
     trainable: str | list[str] = Field(
         default="editable", description="what the edit may change: editable (the policy's editable_parameters()), "
-        "all, or groups the backbone names (pi05: vision, projector, llm, action_expert); a list is their union")
+        "all, or groups the backbone names (pi05: vision, projector, llm, action_expert; diffusion_policy: film, "
+        "step_encoder, down, mid, up, final); a list is their union")
     lora: LoraSection | None = Field(default=None, description="train low-rank adapters instead of the weights")
     threads: int | None = Field(default=None, ge=1, description="torch's CPU threads for the run (none: torch's "
                                 "default, one per core unless OMP_NUM_THREADS says otherwise); where other jobs "

@@ -17,6 +17,8 @@ class DiffusionPolicyBackbone(Backbone):
     key, sorted), with their sizes."""
 
     name = "diffusion_policy"
+    #: parts of the UNet a spec's ``runtime.trainable`` may name (:meth:`DiffusionPolicy.trainable_group`)
+    trainable_groups = ("film", "step_encoder", "down", "mid", "up", "final")
     policy_class = DiffusionPolicy
     config_class = DiffusionPolicyConfig
 

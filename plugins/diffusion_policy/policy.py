@@ -169,6 +169,22 @@ class DiffusionPolicy(Policy):
         abar = self.alphas_cumprod.to(x_t.device)[timesteps].view(-1, 1, 1)
         return (x_t - (1 - abar).sqrt() * eps_hat) / abar.sqrt()
 
+    def trainable_group(self, name: str) -> list[nn.Parameter]:
+        """Disjoint parts of the denoising UNet, which together are :meth:`editable_parameters`: ``film`` (every
+        residual block's conditioning projection, through which the observation and the diffusion step act),
+        ``step_encoder``, ``down``, ``mid``, ``up`` (each level's convolutions, without their FiLM projections) and
+        ``final`` (the output convolutions)."""
+        m = self.model
+        film = [p for mod in m.modules() if hasattr(mod, "cond_encoder") for p in mod.cond_encoder.parameters()]
+        if name == "film":
+            return film
+        parts = {"step_encoder": m.diffusion_step_encoder, "down": m.down_modules, "mid": m.mid_modules,
+                 "up": m.up_modules, "final": m.final_conv}
+        if name not in parts:
+            raise KeyError(name)
+        skip = {id(p) for p in film}
+        return [p for p in parts[name].parameters() if id(p) not in skip]
+
     def editable_parameters(self) -> list[nn.Parameter]:
         """MoRE edits the denoising UNet; the normalisers are statistics, not parameters, and the image encoder (if
         any) stays frozen, as in the paper."""
