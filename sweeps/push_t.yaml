@@ -66,6 +66,11 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_anchor1_redirect50_wide200
     overrides: [edit.anchor=1.0, edit.redirect_until_step=50, *seeds, *w200, *nopub, *t1]
+  # editing fewer weights: the FiLM projections only (the observation's and diffusion step's way into the UNet)
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_film_wide200
+    overrides: [runtime.trainable=film, *seeds, *w200, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -114,6 +114,9 @@ WIDE200_ROWS = [
         "beyond the paper)", "push_t_anchor1_redirect50_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_anchor1_redirect50_wide200 edit.anchor=1.0 "
         f"edit.redirect_until_step=50 {SEEDS} {_W200} {NOPUB} runtime.threads=1"),
+    Row("MoRE editing only the UNet's FiLM projections (runtime.trainable=film: 14 % of the weights; beyond the "
+        "paper)", "push_t_film_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_film_wide200 runtime.trainable=film {SEEDS} {_W200} {NOPUB}"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
