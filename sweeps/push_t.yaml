@@ -71,6 +71,11 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_film_wide200
     overrides: [runtime.trainable=film, *seeds, *w200, *nopub]
+  # smaller optimiser steps (the other lr of tune_push_t_lr_ema): whether the drift is the step size
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_lr3e-5_wide200
+    overrides: [edit.lr=3e-5, *seeds, *w200, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -117,6 +117,9 @@ WIDE200_ROWS = [
     Row("MoRE editing only the UNet's FiLM projections (runtime.trainable=film: 14 % of the weights; beyond the "
         "paper)", "push_t_film_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_film_wide200 runtime.trainable=film {SEEDS} {_W200} {NOPUB}"),
+    Row("MoRE at a third of the learning rate (edit.lr=3e-5: the smaller of more tune's two; beyond the paper)",
+        "push_t_lr3e-5_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_lr3e-5_wide200 edit.lr=3e-5 {SEEDS} {_W200} {NOPUB}"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
