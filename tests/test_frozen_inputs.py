@@ -103,14 +103,18 @@ def test_an_edit_with_the_cache_ends_where_the_uncached_edit_does(policy, monkey
     clf = ModeClassifier(dim, 2, hidden=16, blocks=1)
     s = EditSettings(gamma=0.01, steps=4, val_every=2, batch_size=8, anchor=1.0)
     args = (fx, clf, windows(24, 0, 4), windows(24, 1, 5), windows(8, 0, 6), windows(8, 1, 7), target_mask([0], 2), s)
-    seen = []
-    original = type(p).frozen_inputs
-    monkeypatch.setattr(type(p), "frozen_inputs", lambda self, obs: seen.append(len(obs["image"])) or
-                        original(self, obs))
+    from more_plugins.diffusion_policy.vision import RgbEncoder
+
+    frames = []
+    original = RgbEncoder.forward
+    monkeypatch.setattr(RgbEncoder, "forward", lambda self, x: frames.append(len(x)) or original(self, x))
     cached = run_edit(p, *args, seed=0)
-    assert seen, "the edit did not ask the policy for its frozen inputs"
+    # the encoder ran once per window and frame (24 + 24 training, 8 + 8 held-out windows, 2 frames), never in a step
+    assert sum(frames) == (24 + 24 + 8 + 8) * 2, frames
     monkeypatch.setattr(type(p), "frozen_inputs", lambda self, obs: {})
+    frames.clear()
     plain = run_edit(p, *args, seed=0)
+    assert sum(frames) > 3 * (24 + 24 + 8 + 8) * 2  # recomputed in every step, held-out check and anchor
     assert cached.best_step == plain.best_step
     for (name, a), (_, b) in zip(cached.policy.model.state_dict().items(), plain.policy.model.state_dict().items()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
@@ -158,3 +162,17 @@ def test_the_classifier_features_read_the_encoder_once_per_window(policy, monkey
     monkeypatch.setattr(RgbEncoder, "forward", lambda self, x: frames.append(len(x)) or original(self, x))
     fit_mode_classifier(DPActionReconstruction(), policy, data, cfg, seed=0)
     assert sum(frames) == (12 + 12) * 2  # every window's 2 frames once, not once per draw
+
+
+def test_a_batchnorm_encoder_is_not_cached_and_a_one_level_unet_passes_the_contract():
+    """A BatchNorm encoder's train-mode output depends on the batch: nothing to cache. A UNet with one level has
+    no up path: its empty group is reported, not a contract failure."""
+    torch.manual_seed(0)
+    p = DiffusionPolicyBackbone().build({**TINY, "use_group_norm": False}, obs_shapes=SHAPES, action_dim=2)
+    w = windows(4, 0, 1)
+    p.fit_normalizers(w.obs, w.action)
+    assert p.frozen_inputs(w.batch(torch.arange(4))["obs"]) == {} and with_frozen_inputs(p, w) is w
+    q = DiffusionPolicyBackbone().build({**TINY, "down_dims": [8]}, obs_shapes=SHAPES, action_dim=2)
+    q.fit_normalizers(w.obs, w.action)
+    rep = check_contract(None, DiffusionPolicyBackbone(), DPActionReconstruction(), q, batch=windows_batch(w, 2))
+    assert any("parameter groups" in c and "up empty in this configuration" in c for c in rep.checks)

@@ -75,10 +75,12 @@ def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: 
 
 @torch.no_grad()
 def with_frozen_inputs(policy: Policy, windows: Windows, batch_size: int = 256) -> Windows:
-    """``windows`` with the entries of :meth:`Policy.frozen_inputs` added (computed in eval mode, on the CPU), or
-    ``windows`` itself when the policy gives none (or, written before the method existed, does not have it)."""
+    """``windows`` with the entries of :meth:`Policy.frozen_inputs` added (computed in eval mode on the policy's
+    device, kept on the CPU), or ``windows`` itself when the policy gives none (or, written before the method
+    existed, does not have it, or keeps the default)."""
     frozen_inputs = getattr(policy, "frozen_inputs", None)
-    if frozen_inputs is None or not len(windows):
+    if frozen_inputs is None or getattr(type(policy), "frozen_inputs", None) is Policy.frozen_inputs \
+            or not len(windows):
         return windows
     was_training = policy.training
     policy.eval()

@@ -99,16 +99,24 @@ def check_groups(backbone, policy, plugin: str, report: ContractReport) -> None:
     if not names:
         return
     own = {id(p) for p in policy.parameters()}
+    if not hasattr(policy, "trainable_group"):
+        raise _fail(plugin, "trainable_group", f"the parameters of the groups {list(names)} (Backbone."
+                    "trainable_groups)", "no trainable_group method")
+    empty = []
     for name in names:
         try:
             params = list(policy.trainable_group(name))
-        except (KeyError, NotImplementedError, AttributeError):
+        except (KeyError, NotImplementedError):
             raise _fail(plugin, "trainable_group", f"the parameters of group {name!r} (Backbone.trainable_groups)",
                         "no such group") from None
-        if not params or any(id(p) not in own for p in params):
-            raise _fail(plugin, "trainable_group", f"a non-empty list of the policy's own parameters for {name!r}",
-                        "an empty list" if not params else "foreign tensors")
-    report.checks.append(f"{plugin}: parameter groups {', '.join(names)}")
+        if any(id(p) not in own for p in params):
+            raise _fail(plugin, "trainable_group", f"the policy's own parameters for {name!r}", "foreign tensors")
+        if not params:  # a part this configuration lacks (a one-level UNet has no up path): naming it is refused
+            empty.append(name)
+    if len(empty) == len(names):
+        raise _fail(plugin, "trainable_group", "parameters in at least one group", "every group empty")
+    report.checks.append(f"{plugin}: parameter groups {', '.join(names)}"
+                         + (f" ({', '.join(empty)} empty in this configuration)" if empty else ""))
 
 
 def _takes_generator(fn) -> bool:
@@ -182,10 +190,10 @@ def check_frozen_inputs(policy, batch: dict, params, plugin: str, report: Contra
             raise _fail(plugin, "frozen_inputs", f"new entries with {BATCH} rows", f"existing keys {clash}" if clash
                         else f"{bad}")
         policy.train()
-        try:
-            plain = policy.bc_loss(batch, generator=torch.Generator().manual_seed(0)).detach()
+        try:  # the cached loss first: a plain pass that changed any state would otherwise hide a stale cache
             cached = policy.bc_loss({**batch, "obs": {**batch["obs"], **extra}},
                                     generator=torch.Generator().manual_seed(0)).detach()
+            plain = policy.bc_loss(batch, generator=torch.Generator().manual_seed(0)).detach()
         finally:
             policy.eval()
         if not torch.allclose(cached, plain, rtol=1e-4, atol=1e-6):

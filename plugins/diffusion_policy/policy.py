@@ -81,7 +81,8 @@ class DiffusionPolicy(Policy):
         in [0, 1]) scaled to [-1, 1], channels first, through the shared encoder; read from the entries of
         :meth:`frozen_inputs` instead where ``obs`` has them for this encoder's weights and they need no gradient."""
         s = self.n_obs_steps
-        cached = self._frozen_prefix() if any(k.startswith(FROZEN) for k in obs) and self._encoder_fixed() else None
+        cached = (self._frozen_prefix() if any(k.startswith(FROZEN) for k in obs) and self._cacheable()
+                  and self._encoder_fixed() else None)
         feats = []
         for k in self.config.image_keys:
             if cached is not None and cached + k in obs:
@@ -100,23 +101,35 @@ class DiffusionPolicy(Policy):
 
     def frozen_inputs(self, obs: dict) -> dict[str, torch.Tensor]:
         """The image encoder's features of each image key (an edit leaves the encoder frozen), under a name that
-        holds a digest of the encoder's weights: another encoder, or this one once changed, does not read them."""
-        if not self.config.image_keys:
+        holds a digest of the encoder's weights: another encoder, or this one once changed, does not read them.
+        None for a BatchNorm encoder (``use_group_norm`` off), whose output in an edit's train mode depends on the
+        batch."""
+        if not self._cacheable():
             return {}
         prefix = self._frozen_prefix()
         with torch.no_grad():
             return {prefix + k: self._encode(obs[k][:, : self.n_obs_steps]) for k in self.config.image_keys}
+
+    def _cacheable(self) -> bool:
+        """An image encoder whose output depends on each image alone (no batch statistics)."""
+        enc = getattr(self, "image_encoder", None)
+        if not getattr(self.config, "image_keys", ()) or enc is None:
+            return False
+        return not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in enc.modules())
 
     def _encoder_fixed(self) -> bool:
         """Whether the encoder's output can come from a cache: no gradient into it (frozen, or none recorded)."""
         return not (torch.is_grad_enabled() and any(p.requires_grad for p in self.image_encoder.parameters()))
 
     def _frozen_prefix(self) -> str:
-        """``frozen.<digest of the encoder's weights>.``; the digest is recomputed only when a weight tensor was
-        replaced or changed in place (its storage or version counter)."""
+        """``frozen.<digest of the encoder's weights>.``. While no encoder weight takes gradients the digest is
+        recomputed only when a weight tensor was replaced or changed in place (its storage or version counter);
+        otherwise every time (a write through ``.data``, as an EMA's copy does, leaves the counter as it was)."""
         tensors = self.image_encoder.state_dict()
         key = tuple((t.data_ptr(), t._version) for t in tensors.values())
-        if getattr(self, "_digest_key", None) != key:
+        if any(p.requires_grad for p in self.image_encoder.parameters()):
+            key = None
+        if key is None or getattr(self, "_digest_key", None) != key:
             h = hashlib.sha256()
             for name, t in tensors.items():
                 h.update(name.encode())

@@ -109,6 +109,10 @@ class LeRobotDiffusionPolicy(DiffusionPolicy):
     def _key(self, feature: str) -> str:
         return self.config.observation_keys[feature]
 
+    def frozen_inputs(self, obs: dict) -> dict[str, torch.Tensor]:
+        """None: this policy's encoder (LeRobot's ``rgb_encoder``) is not read from a cache."""
+        return {}
+
     def image_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, n_obs_steps, cameras * 2 num_kp)``: the cameras' uint8 HWC (or float [0, 1]) frames, to [0, 1]
         channels first, normalised, through the encoder(s)."""
