@@ -76,6 +76,11 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_lr3e-5_wide200
     overrides: [edit.lr=3e-5, *seeds, *w200, *nopub]
+  # the retain term's data: every demonstration of the dataset (150 per mode) instead of the paper's 40 + 56
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_all_demos_wide200
+    overrides: [data.per_mode.left=150, data.per_mode.right=150, *seeds, *w200, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

@@ -184,7 +184,8 @@ WIDE200 = [("the spec's edit (gamma 0.02)", "push_t_wide200"),
            ("+ anchor to the base (edit.anchor=1)", "push_t_anchor1_wide200"),
            ("+ anchor to the base, redirect only before step 50", "push_t_anchor1_redirect50_wide200"),
            ("only the UNet's FiLM projections edited (runtime.trainable=film)", "push_t_film_wide200"),
-           ("learning rate 3e-5 (edit.lr=3e-5)", "push_t_lr3e-5_wide200")]
+           ("learning rate 3e-5 (edit.lr=3e-5)", "push_t_lr3e-5_wide200"),
+           ("every demonstration as editing data (150 + 150)", "push_t_all_demos_wide200")]
 
 
 def wide200_block() -> str:

@@ -120,6 +120,10 @@ WIDE200_ROWS = [
     Row("MoRE at a third of the learning rate (edit.lr=3e-5: the smaller of more tune's two; beyond the paper)",
         "push_t_lr3e-5_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_lr3e-5_wide200 edit.lr=3e-5 {SEEDS} {_W200} {NOPUB}"),
+    Row("MoRE on every demonstration of the dataset (150 + 150: the retain term sees as many finishing pushes as the "
+        "base's training did; beyond the paper)", "push_t_all_demos_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_all_demos_wide200 data.per_mode.left=150 data.per_mode.right=150 "
+        f"{SEEDS} {_W200} {NOPUB}"),
 ]
 
 # ------------------------------------------------------------------------------------- ManiSkill3 tasks
