@@ -115,12 +115,18 @@ def is_more_program(word: str) -> bool:
     return word == "more" or word.endswith("/more") or word.replace("\\", "/").endswith("more_framework/cli.py")
 
 
+def dump_record(rec: dict) -> str:
+    """A record's text: compact JSON on one line (the committed records stay small; ``python -m json.tool`` or
+    ``jq`` shows one indented)."""
+    return json.dumps(rec, separators=(",", ":"), default=float, sort_keys=False) + "\n"
+
+
 def write_record(report: dict, kind: str, name: str, root: str | Path | None = None,
                  overwrite: bool = False, command: str | None = None) -> Path:
     """Write ``results/records/<name>.json`` atomically; never replaces a record unless ``overwrite``."""
     path = check_writable(name, root, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(make_record(report, kind, name, command), indent=1, default=float, sort_keys=False) + "\n"
+    text = dump_record(make_record(report, kind, name, command))
     # linked into place unless overwrite: a record that appeared meanwhile is never replaced silently
     write_text_atomic(path, text, replace=overwrite)
     return path
