@@ -35,9 +35,10 @@ def current_files() -> dict[str, str]:
 
 
 def report(name: str) -> dict | None:
-    """The record's report, with the command that made it under ``"_command"`` (for :func:`base_now`)."""
+    """The record's report, with the command that made it under ``"_command"`` (for :func:`base_now`) and when it
+    was recorded under ``"_recorded"``."""
     rec = load_record(name)
-    return None if rec is None else {**rec["report"], "_command": command_of(rec)}
+    return None if rec is None else {**rec["report"], "_command": command_of(rec), "_recorded": rec.get("recorded")}
 
 
 def command_of(rec: dict) -> str:

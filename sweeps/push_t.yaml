@@ -81,6 +81,21 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_all_demos_wide200
     overrides: [data.per_mode.left=150, data.per_mode.right=150, *seeds, *w200, *nopub]
+  # the edited weights moved halfway back to the base's (WiSE-FT; factor 0.5 fixed before the run)
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_interp0.5_wide200
+    overrides: [edit.interpolate=0.5, *seeds, *w200, *nopub]
+  # ... and the confirmation from 200 wider starts per seed that no run had used (reset seeds from 600000)
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_interp0.5_fresh200
+    overrides: [edit.interpolate=0.5, *seeds, *w200, eval.robustness.seed_start=600000, *nopub]
+  # the factor chosen per edit by the held-out editing loss (the criterion that keeps the step), grid fixed before
+  - kind: apply
+    spec: specs/push_t.yaml
+    record: push_t_interp_auto_wide200
+    overrides: ["edit.interpolate=[0.25,0.5,0.75,1.0]", *seeds, *w200, *nopub]
   - kind: compare
     spec: specs/push_t.yaml
     record: push_t_compare_cpl

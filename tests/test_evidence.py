@@ -155,6 +155,7 @@ def test_committed_records_are_small_and_carry_their_start_commit():
     records = sorted((ROOT / "results" / "records").glob("*.json"))
     assert sum(p.stat().st_size for p in records) < 2_000_000
     for p in records:
+        assert p.read_text().count("\n") == 1, f"{p.name} is not written compactly (records.dump_record)"
         rec = load_record(p.stem, root=p.parent)
         code = rec["report"].get("code") or {}
         assert code.get("git_commit") and "git_dirty" in code and code.get("files"), p.name
@@ -185,3 +186,35 @@ def test_only_changed_code_makes_a_record_dirty():
     code["git_dirty_files"].append("more_framework/engine.py")
     assert record_tables.dirty_code_files(code) == ["more_framework/engine.py"]
     assert record_tables.dirty_code_files({"git_dirty": False}) == []
+
+
+def test_the_settings_note_says_which_overrides_were_set_by_hand(monkeypatch):
+    """A row is `more tune`'s choice only when it uses every choice of a tune on its base and nothing else of the
+    method's was overridden on its command line; where-it-runs and how-much-it-evaluates overrides do not count."""
+    from doc_tables import tune_notes
+
+    cmd = ("more apply specs/push_t.yaml name=x edit.lr=3e-5 'eval.training_seeds=[0,1,2]' eval.robustness.seeds=200 "
+           "publish.enabled=false runtime.threads=1 runtime.trainable=film --record x")
+    assert tune_notes.setting_overrides(cmd) == ["edit.lr=3e-5", "runtime.trainable=film"]
+    tune = {"task": "t", "backbone": "b", "base": "zoo:b@1", "chosen": {"settings": {"edit.gamma": 0.02}},
+            "_recorded": "2026-12-01T10:00:00+0000"}
+    rows = {"tune_x": tune}
+
+    def rep(overrides, gamma, when="2026-12-02T10:00:00+0000"):
+        return {"task": "t", "backbone": "b", "base": {"checkpoint": "zoo:b@1"}, "spec": {"edit": {"gamma": gamma}},
+                "_command": "more apply s.yaml name=r " + " ".join(overrides) + " publish.enabled=false",
+                "_recorded": when}
+
+    rows.update(plain=rep([], 0.02), lr=rep(["edit.lr=3e-5"], 0.02), paper=rep(["edit.gamma=0.005"], 0.005),
+                early=rep([], 0.02, "2026-11-30T10:00:00+0000"))
+    monkeypatch.setattr(tune_notes, "TUNE_RECORDS", ["tune_x"])
+    monkeypatch.setattr(tune_notes, "report", rows.get)
+
+    class Row:
+        def __init__(self, name):
+            self.name, self.src, self.kind = name, name, "edited"
+
+    note = "\n".join(tune_notes.settings_note([Row("plain"), Row("lr"), Row("paper"), Row("early")]))
+    assert "by `more tune`: plain (`tune_x`)." in note
+    # a row that ran before the tune was not chosen by it, even where its settings agree
+    assert "set by hand: lr (edit.lr=3e-5 by hand, the rest `tune_x`'s choice); paper; early." in note

@@ -145,3 +145,48 @@ def test_anchor_windows_keep_the_policy_near_the_base_where_they_are(bimodal_pol
     with pytest.raises(ValueError, match="anchor windows need edit.anchor"):
         run_edit(bimodal_policy, fx, clf.classifier, des(tr), und(tr), des(va), und(va), target_mask([0], 2),
                  EditSettings(steps=2, anchor=0.0), seed=0, anchor_windows=(a_tr, a_va))
+
+
+def test_interpolation_returns_the_point_between_base_and_edit_and_reports_its_held_out_terms(bimodal_policy):
+    """edit.interpolate (beyond the paper): the returned weights lie on the line from the base to the kept
+    checkpoint at the given factor, exactly; the held-out terms are measured at those weights; the inference
+    modules are the base's."""
+    fx = DPActionReconstruction()
+    tr, va = make_windows(1024, 1), make_windows(256, 2)
+    x, y = cache_features(fx, bimodal_policy, tr, draws=2, seed=0)
+    xv, yv = cache_features(fx, bimodal_policy, va, draws=2, seed=1)
+    clf = train_classifier(x, y, xv, yv, 2, max_epochs=15, seed=0)
+    des = lambda w: w.subset(w.mode == 0)  # noqa: E731
+    und = lambda w: w.subset(w.mode != 0)  # noqa: E731
+    res = {}
+    for factor in (None, 0.5, (0.25, 0.5, 1.0)):
+        s = EditSettings(gamma=0.05, tau=0.5, steps=60, lr=1e-3, batch_size=128, val_every=20, interpolate=factor)
+        res[factor] = run_edit(bimodal_policy, fx, clf.classifier, des(tr), und(tr), des(va), und(va),
+                               target_mask([0], 2), s, seed=0)
+    full, half = res[None], res[0.5]
+    assert full.interpolated is None and half.interpolated["factor"] == 0.5
+    assert half.best_step == full.best_step  # the same edit (same seed), interpolated afterwards
+    b, e, h = (dict(p.named_parameters()) for p in (bimodal_policy, full.policy, half.policy))
+    assert b.keys() == h.keys()
+    moved = [k for k in b if not torch.equal(b[k], e[k])]
+    assert moved
+    for k in b:
+        torch.testing.assert_close(h[k], (b[k] + e[k]) / 2, rtol=0, atol=1e-6)
+    # the held-out redirect term at the midpoint lies between the base's (step 0) and the kept checkpoint's
+    kept = next(r for r in full.history if r["step"] == full.best_step)
+    lo, hi = sorted((kept["val_redirect"], full.history[0]["val_redirect"]))
+    assert lo < half.interpolated["val_redirect"] < hi
+    # a list of factors: each tried from the kept checkpoint with the edit's held-out noise, the lowest held-out
+    # editing loss kept, and the weights are that factor's
+    auto = res[(0.25, 0.5, 1.0)]
+    tried = auto.interpolated["tried"]
+    assert [t["factor"] for t in tried] == [0.25, 0.5, 1.0]
+    assert auto.interpolated["factor"] == min(tried, key=lambda t: t["val_loss"])["factor"]
+    assert tried[1]["val_loss"] == pytest.approx(half.interpolated["val_loss"], rel=1e-6)
+    assert tried[2]["val_loss"] == pytest.approx(kept["val_loss"], rel=1e-5)  # factor 1: the kept checkpoint
+    a = dict(auto.policy.named_parameters())
+    for k in b:
+        torch.testing.assert_close(a[k], b[k].lerp(e[k], auto.interpolated["factor"]), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="interpolation factor"):
+        from more_framework.method.edit import interpolate_weights
+        interpolate_weights(half.policy, bimodal_policy, list(half.policy.parameters()), 1.5)

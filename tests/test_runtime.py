@@ -174,6 +174,11 @@ def test_what_the_backbone_cannot_do_is_refused_at_resolve():
     with pytest.raises(SpecError, match="has no parameter group 'experts'; allowed: editable, all, vision, "
                                         "projector, llm, action_expert"):
         resolve_spec(load_spec(KNIFE, ["runtime.trainable=experts"]))
+    # an interpolation of weights stored in bfloat16 would be rounded away; with LoRA the adapters are float32
+    with pytest.raises(SpecError, match="edit.interpolate: the interpolated weights would be rounded to "
+                                        "runtime.dtype 'bfloat16'"):
+        resolve_spec(load_spec(KNIFE, ["runtime.dtype=bfloat16", "edit.interpolate=0.5"]))
+    resolve_spec(load_spec(KNIFE, ["runtime.dtype=bfloat16", "runtime.lora={rank: 2}", "edit.interpolate=0.5"]))
 
 
 # ------------------------------------------------------------------------------------------------ dtype
@@ -299,6 +304,26 @@ def test_lora_trains_adapters_only_and_merges_into_base_shaped_weights():
     linear = {f"{n}.weight" for n, m in base.named_modules() if isinstance(m, torch.nn.Linear)}
     assert changed and set(changed) <= linear
     assert not any(k.startswith("model.vision.") for k in changed)
+
+
+def test_interpolating_a_lora_edit_scales_its_merged_weight_change_exactly():
+    """edit.interpolate on a LoRA edit: only B moves toward the base's (zero), so the merged change of every adapted
+    weight is the factor times the full edit's."""
+    pytest.importorskip("peft")
+    from more_framework.method.edit import interpolate_weights
+
+    base = tiny_policy()
+    batch = tiny_batch(base.config)
+    rt = prepare_policy(base, RuntimeSection(lora={"rank": 4, "alpha": 8}), seed=1)
+    edited = edit(rt, batch)
+    half = copy.deepcopy(edited)
+    interpolate_weights(half, rt, half.editable_parameters(), 0.5)
+    full, mid = (finalize_policy(p, base, {}).state_dict() for p in (edited, half))
+    b = base.state_dict()
+    changed = [k for k in b if not torch.equal(full[k], b[k])]
+    assert changed
+    for k in changed:
+        torch.testing.assert_close(mid[k] - b[k], 0.5 * (full[k] - b[k]), rtol=1e-4, atol=1e-6)
 
 
 def test_lora_target_modules_choose_the_layers():

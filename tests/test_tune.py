@@ -10,6 +10,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+import torch
 import yaml
 from test_more_synthetic import make_windows
 
@@ -38,6 +39,11 @@ def test_the_rule_keeps_the_candidates_near_the_largest_redirect_and_picks_the_l
     assert choose([_s(0.5, 1.1), _s(0.5, 1.1)]).index == 0  # a tie goes to the first in the grid
     with pytest.raises(ValueError, match="share"):
         choose(cands, share=0)
+    # no candidate redirects more than the base (a too-short edit): the one that redirects most is eligible
+    worse = [{"redirected": 0.15, "retain_ratio": 1.0, "redirected_base": 0.2},
+             {"redirected": 0.18, "retain_ratio": 1.1, "redirected_base": 0.2}]
+    c = choose(worse)
+    assert c.eligible == (1,) and c.index == 1 and c.threshold == pytest.approx(0.18)
     rows = [{"redirected": 0.4, "retain_ratio": 1.2, "redirected_base": 0.1},
             {"redirected": 0.6, "retain_ratio": 1.0, "redirected_base": 0.3}]
     assert summarise_candidate(rows) == pytest.approx({"redirected": 0.5, "retain_ratio": 1.1,
@@ -183,3 +189,39 @@ def test_tune_refuses_a_bad_candidate_before_any_work(monkeypatch):
     code, out = _cli("tune", "specs/push_t.yaml", "edit.anchor=1", "edit.anchor_rollouts={count: 10}", "--grid",
                      "edit.gamma=0.01")
     assert code != 0 and "edit.anchor_rollouts" in out and "runs the simulato" in out
+
+
+def test_a_grid_over_the_interpolation_runs_each_edit_once_and_scores_its_interpolated_copies(tiny_push_t_ws,
+                                                                                              tmp_path, monkeypatch):
+    """Candidates that differ only by edit.interpolate share one edit (run without it); each is scored on its own
+    interpolated copy, whose weights lie on the line from the base at the candidate's factor."""
+    from test_sweep import TINY_EDIT
+
+    import more_framework.tune.run as run
+
+    calls, policies = [], {}
+    real_edit, real_scores = run.edit_policy, run.held_out_scores
+
+    def counting_edit(base, extractor, classifier, data, target, cfg, seed=0, **kw):
+        calls.append((tuple(target), cfg.interpolate))
+        return real_edit(base, extractor, classifier, data, target, cfg, seed=seed, **kw)
+
+    def keeping_scores(policy, base, *a, **k):
+        policies.setdefault(id(policy), (policy, base))
+        return real_scores(policy, base, *a, **k)
+
+    monkeypatch.setattr(run, "edit_policy", counting_edit)
+    monkeypatch.setattr(run, "held_out_scores", keeping_scores)
+    ws = tiny_push_t_ws
+    over = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, "targets=[[left]]",
+            f"output_dir={tmp_path / 'out'}"]
+    root = Path(__file__).resolve().parent.parent
+    rep = run.run_tune(root / "specs/push_t.yaml", over, {"edit.interpolate": [0.5, 1.0]})
+    assert calls == [(("left",), None)]  # one edit for both candidates
+    (p_half, base), (p_full, _) = policies.values()
+    b, h, f = (dict(m.named_parameters()) for m in (base, p_half, p_full))
+    assert any(not torch.equal(b[k], f[k]) for k in b)
+    for k in b:
+        torch.testing.assert_close(h[k], b[k].lerp(f[k], 0.5), rtol=0, atol=1e-6)
+    half, full = (c["per_target"][0] for c in rep["candidates"])
+    assert half["best_step"] == full["best_step"]

@@ -10,6 +10,7 @@ policy: the result has exactly the base policy's modules and inference path.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,6 +36,9 @@ class EditSettings:
     ema: float | None = None
     patience: int | None = None  # held-out checks without a new best before the edit stops (None: all steps)
     anchor: float = 0.0  # weight of the anchor to the base on desired samples (0: off, the paper's objective)
+    #: the returned weights ``base + interpolate * (edited - base)`` (WiSE-FT style; None: the edited ones); a list
+    #: of factors: the one whose weights have the lowest held-out editing loss (the criterion that keeps the step)
+    interpolate: float | list[float] | None = None
 
 
 @dataclass
@@ -45,6 +49,9 @@ class EditResult:
     history: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     steps_run: int | None = None
+    #: with ``EditSettings.interpolate``: the factor kept and the held-out terms at its weights (with a list of
+    #: factors, every one tried under ``"tried"``)
+    interpolated: dict | None = None
 
 
 def objective_on_batch(policy: Policy, extractor: FeatureExtractor, classifier: torch.nn.Module,
@@ -148,13 +155,13 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
         extras = {"retain": t.retain, "redirect": t.redirect, "gate": t.gate_fraction}
         return t.total, ({**extras, "anchor": t.anchor} if t.anchor is not None else extras)
 
-    def held_out():
+    def held_out(observed: bool = True):
         policy.eval()
         with torch.no_grad():
             v = objective_on_batch(policy, extractor, classifier, vdes, vund, in_target, s,
                                    generator=torch.Generator().manual_seed(10_000 + seed), reference=base,
                                    anchor_batch=vanc)
-            if observe is not None:
+            if observe is not None and observed:
                 observe(policy)
         policy.train()
         extras = {"val_retain": float(v.retain), "val_redirect": float(v.redirect), "val_gate": v.gate_fraction}
@@ -165,7 +172,59 @@ def run_edit(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.Mod
     r = fine_tune(policy, train_step, held_out, steps=s.steps, val_every=s.val_every, params=params, lr=s.lr,
                   weight_decay=s.weight_decay, ema_decay=s.ema, eval_at_start=True, patience=s.patience,
                   description=description)
+    interpolated = None
+    if s.interpolate is not None:
+        interpolated = choose_interpolation(policy, base, params, s.interpolate, lambda: held_out(observed=False))
     for p in policy.parameters():
         p.requires_grad_(True)
     policy.eval()
-    return EditResult(policy, r.best_step, r.best_value, r.history, r.wall_s, r.steps_run)
+    return EditResult(policy, r.best_step, r.best_value, r.history, r.wall_s, r.steps_run, interpolated)
+
+
+def choose_interpolation(policy: Policy, base: Policy, params: list[torch.nn.Parameter],
+                         factors: float | list[float] | tuple[float, ...], held_out: Callable[[], tuple]) -> dict:
+    """Interpolate the kept checkpoint toward ``base`` (:func:`interpolate_weights`) at the factor, or, given
+    several, at the one whose weights have the lowest finite held-out editing loss (``held_out()``: the edit's own
+    check, same noise); returns that factor with its held-out terms (and, with several, every one tried)."""
+    many = isinstance(factors, (list, tuple))
+    edited = [p.detach().clone() for p in params]
+
+    def at(factor: float) -> None:
+        with torch.no_grad():
+            for p, e in zip(params, edited):
+                p.copy_(e)
+        interpolate_weights(policy, base, params, factor)
+
+    tried = []
+    for f in factors if many else [factors]:
+        at(f)
+        value, extras = held_out()
+        tried.append({"factor": f, "val_loss": value, **extras})
+    finite = [x for x in tried if math.isfinite(x["val_loss"])]
+    if not finite:
+        raise ValueError(f"edit.interpolate: the held-out editing loss is not finite at any factor {factors}")
+    best = min(finite, key=lambda x: x["val_loss"])  # a tie keeps the first in the list
+    if not many:
+        return best
+    at(best["factor"])
+    return {**best, "tried": tried}
+
+
+@torch.no_grad()
+def interpolate_weights(policy: Policy, base: Policy, params: list[torch.nn.Parameter], factor: float) -> None:
+    """Set each of ``params`` (the edited policy's trained weights) to ``base + factor * (edited - base)``, in
+    place: a point on the straight line between the two in weight space (``factor`` 1: the edit, 0: the base), as
+    WiSE-FT does for fine-tuned models. Same modules and shapes, so the inference cost is the base's.
+
+    LoRA adapters (``runtime.lora``: the weight change is ``B A``, with ``B`` zero in the base) are interpolated in
+    ``B`` alone, so that the merged change is exactly ``factor`` times the edit's."""
+    if not 0 < factor <= 1:
+        raise ValueError(f"the interpolation factor must lie in (0, 1], got {factor}")
+    base_of, trained = dict(base.named_parameters()), {id(p) for p in params}
+    for name, p in policy.named_parameters():
+        if id(p) not in trained or ".lora_A." in name:
+            continue
+        b = base_of.get(name)
+        if b is None or b.shape != p.shape:
+            raise ValueError(f"cannot interpolate {name}: the base has no parameter of that name and shape")
+        p.copy_(b.to(p.device, p.dtype).lerp(p, factor))

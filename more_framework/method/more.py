@@ -62,7 +62,8 @@ def edit_policy(base: Policy, extractor: FeatureExtractor, classifier: torch.nn.
     settings = EditSettings(gamma=cfg.gamma, tau=cfg.tau, steps=cfg.steps, lr=cfg.lr,
                             weight_decay=cfg.weight_decay, batch_size=cfg.batch_size, val_every=cfg.val_every,
                             retain=cfg.retain, redirect=cfg.redirect, ema=cfg.ema,
-                            patience=cfg.patience, anchor=cfg.anchor)
+                            patience=cfg.patience, anchor=cfg.anchor,
+                            interpolate=getattr(cfg, "interpolate", None))
     return run_edit(base, extractor, classifier, des_tr, und_tr, des_va, und_va, in_target, settings, seed=seed,
                     description=f"MoRE edit -> {'+'.join(target)} (seed {seed})", anchor_windows=anchor_windows,
                     observe=observe)

@@ -10,6 +10,8 @@ resolved spec, the environment and the digest of the base checkpoint.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,7 @@ import yaml
 from ..data.editing import EditingData
 from ..engine import load_editing_data, load_policies, loaded_checkpoints
 from ..eval.offline import initial_share
+from ..method.edit import interpolate_weights
 from ..method.held_out import held_out_scores
 from ..method.more import edit_policy, fit_mode_classifier
 from ..progress import console
@@ -112,6 +115,29 @@ def _check_anchor(base, data: EditingData, specs: list) -> None:
 SCORES = ("windows", "initial")
 
 
+def _edit_key(cfg, target) -> tuple:
+    return tuple(target), cfg.model_copy(update={"interpolate": None}).model_dump_json()
+
+
+def _edit(cache: dict | None, base, extractor, classifier, data: EditingData, target, cfg, seed: int):
+    """The candidate's edit. Candidates that differ only by ``edit.interpolate`` share one edit, run without the
+    interpolation, and each gets its own interpolated copy: the same policies as separate runs would give (same
+    seed, same steps), for the cost of one."""
+    factor = getattr(cfg, "interpolate", None)
+    if cache is None or isinstance(factor, list):  # a list is chosen inside the edit, from its held-out loss
+        return edit_policy(base, extractor, classifier, data, target, cfg, seed=seed)
+    key = _edit_key(cfg, target)
+    if key not in cache:
+        cache[key] = edit_policy(base, extractor, classifier, data, target,
+                                 cfg.model_copy(update={"interpolate": None}), seed=seed)
+    res = cache[key]
+    if factor is None:
+        return res
+    policy = copy.deepcopy(res.policy)
+    interpolate_weights(policy, base, list(policy.parameters()), factor)
+    return dataclasses.replace(res, policy=policy)
+
+
 def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds: list[int] | None = None,
              share: float = SHARE, draws: int = 4, score: str = "windows") -> dict:
     """Run every candidate and choose; returns the tune report (see the module docstring)."""
@@ -142,9 +168,12 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
             clf = fit_mode_classifier(r.extractor, base, data, spec.classifier, seed=seed)
             classifiers[str(seed)] = {"val_accuracy": clf.val_accuracy, "best_epoch": clf.best_epoch,
                                       "wall_s": time.time() - t}
+            # with edit.interpolate in the grid: one edit per setting that candidates differ from only by it
+            edits: dict | None = {} if "edit.interpolate" in grid else None
+            last_use = {_edit_key(cs.edit, t): i for i, cs in enumerate(specs) for t in cs.target_sets()}
             for i, (point, cs) in enumerate(zip(points, specs)):
                 for target in cs.target_sets():
-                    res = edit_policy(base, r.extractor, clf.classifier, data, target, cs.edit, seed=seed)
+                    res = _edit(edits, base, r.extractor, clf.classifier, data, target, cs.edit, seed)
                     sc = held_out_scores(res.policy, base, r.extractor, clf.classifier, data, target,
                                          seed=SCORE_SEED + seed, draws=draws)
                     if score == "initial":  # R from the initial states; the windows' view is kept beside it
@@ -158,6 +187,9 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
                     console.print(f"  {_label(point)} -> {'+'.join(target)} (seed {seed}): redirected "
                                   f"{sc['redirected']:.3f} (base {sc['redirected_base']:.3f}), retain loss x"
                                   f"{sc['retain_ratio']:.3f}")
+                if edits is not None:  # an edit no later candidate shares is not kept
+                    for k in [k for k, last in last_use.items() if last == i]:
+                        edits.pop(k, None)
         summaries = [summarise_candidate(x) for x in rows]
         choice = choose(summaries, share)
         environment = environment_info()  # under the run's thread count, before it is restored

@@ -52,7 +52,8 @@ def choose(summaries: list[dict], share: float = SHARE) -> Choice:
         raise ValueError(f"share must be in (0, 1], got {share}")
     r0 = _mean([s["redirected_base"] for s in summaries])
     best_r = max(s["redirected"] for s in summaries)
-    threshold = r0 + share * (best_r - r0)
+    # where no candidate redirects more than the base does, the share of the way is undefined: the largest counts
+    threshold = min(r0 + share * (best_r - r0), best_r)
     eligible = tuple(i for i, s in enumerate(summaries) if s["redirected"] >= threshold - 1e-12)
     index = min(eligible, key=lambda i: (summaries[i]["retain_ratio"], i))
     return Choice(index, threshold, eligible, r0)

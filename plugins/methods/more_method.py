@@ -66,7 +66,9 @@ class MoREMethod(EditMethod):
         res = edit_policy(ctx.base, ctx.extractor, clf.classifier, ctx.data, target, cfg, seed=seed,
                           anchor_data=self._anchor_data.get(seed))
         return MethodOutput(res.policy, {"best_step": res.best_step, "best_val_loss": res.best_val_loss,
-                                         "steps_run": res.steps_run, "history": res.history}, res.wall_s)
+                                         "steps_run": res.steps_run, "history": res.history,
+                                         **({"interpolated": res.interpolated} if res.interpolated else {})},
+                            res.wall_s)
 
     def batch_size(self, spec) -> int:
         """A step holds the retain batch and the redirect batch (``edit.batch_size`` each)."""

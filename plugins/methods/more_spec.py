@@ -6,7 +6,7 @@ spec's ``classifier:`` and ``edit:`` with these models. ``docs/spec.md`` describ
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class _Strict(BaseModel):
@@ -70,8 +70,34 @@ class EditSection(_Strict):
         default=None, ge=1, description="redirect only the undesired-mode windows that start before this step of "
         "their episode (where the task's mode is decided; Push-T's geometry rule reads the first 50 steps); none: "
         "every window, the paper's objective. Beyond the paper (docs/method.md)")
+    interpolate: float | list[float] | None = Field(
+        default=None, description="return the weights base + interpolate x (edited - base), a point on the line "
+        "between the base and the kept checkpoint in weight space (as WiSE-FT does for fine-tuned models; same "
+        "modules, so no inference cost); a list of factors: the one with the lowest held-out editing loss, the "
+        "criterion that keeps the edit's step; each in (0, 1]; none: the edited weights, the paper's. Beyond the "
+        "paper (docs/method.md)")
     retain: bool = Field(default=True, description="ablation switch: the retain term")
     redirect: bool = Field(default=True, description="ablation switch: the redirect term")
+
+    @field_validator("interpolate", mode="before")
+    @classmethod
+    def _no_bools(cls, v):
+        if isinstance(v, bool) or (isinstance(v, list | tuple) and any(isinstance(f, bool) for f in v)):
+            raise ValueError(f"edit.interpolate: factors are numbers in (0, 1], got {v}")
+        return v
+
+    @field_validator("interpolate")
+    @classmethod
+    def _factors(cls, v):
+        factors = v if isinstance(v, list) else [] if v is None else [v]
+        if isinstance(v, list) and not v:
+            raise ValueError("edit.interpolate: an empty list of factors (none: no interpolation)")
+        bad = [f for f in factors if not 0 < f <= 1]
+        if bad:
+            raise ValueError(f"edit.interpolate: each factor must lie in (0, 1] (1: the edit itself), got {bad}")
+        if len(set(factors)) != len(factors):
+            raise ValueError(f"edit.interpolate: the factors {factors} repeat")
+        return v
 
     @model_validator(mode="after")
     def _some_loss(self):

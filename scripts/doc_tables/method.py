@@ -185,7 +185,12 @@ WIDE200 = [("the spec's edit (gamma 0.02)", "push_t_wide200"),
            ("+ anchor to the base, redirect only before step 50", "push_t_anchor1_redirect50_wide200"),
            ("only the UNet's FiLM projections edited (runtime.trainable=film)", "push_t_film_wide200"),
            ("learning rate 3e-5 (edit.lr=3e-5)", "push_t_lr3e-5_wide200"),
-           ("every demonstration as editing data (150 + 150)", "push_t_all_demos_wide200")]
+           ("every demonstration as editing data (150 + 150)", "push_t_all_demos_wide200"),
+           ("halfway from the base to the edit in weight space (edit.interpolate=0.5)", "push_t_interp0.5_wide200"),
+           ("the same, from 200 fresh wider starts per seed (reset seeds from 600000, never used before)",
+            "push_t_interp0.5_fresh200"),
+           ("the factor chosen by the held-out editing loss from 0.25 / 0.5 / 0.75 / 1 (edit.interpolate=[...])",
+            "push_t_interp_auto_wide200")]
 
 
 def wide200_block() -> str:
@@ -211,3 +216,33 @@ def wide200_block() -> str:
         lines.append(f"| {label} | {rate(ev[0], ev[2])} | {rate(wide[1], wide[2])} | {rate(base[1], base[2])} | "
                      f"{tcr - btcr:+.1f} | {'yes' if ok else 'no'} | {code_cell(rep, notes, name)} |")
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
+
+
+#: the record whose edits the held-out loss along the interpolation is read from
+INTERP_RECORD = "push_t_interp0.5_wide200"
+
+
+def interpolation_loss_block() -> str:
+    """In how many of a record's edits the held-out editing loss at the interpolated weights is below the kept
+    checkpoint's (the step the edit itself chose by that loss)."""
+    rep = report(INTERP_RECORD)
+    if rep is None:
+        return f"Not run: `{INTERP_RECORD}` (no record)."
+    pairs = []
+    for t in rep["targets"]:
+        for ps in (t.get("edited") or {}).get("per_seed") or []:
+            e = ps.get("edit") or {}
+            kept = next((h for h in e.get("history", []) if h["step"] == e.get("best_step")), None)
+            if e.get("interpolated") and kept is not None:
+                pairs.append((e["interpolated"]["val_loss"], kept["val_loss"], e["interpolated"]["factor"]))
+    if not pairs:
+        return f"`{INTERP_RECORD}` has no interpolated edits."
+    lower = sum(a < b for a, b, _ in pairs)
+    ratio = sum(a / b for a, b, _ in pairs) / len(pairs)
+    notes: list[str] = []
+    cell = code_cell(rep, notes, INTERP_RECORD)
+    factors = sorted({f for _, _, f in pairs})
+    at = f"factor {factors[0]}" if len(factors) == 1 else f"the factor each kept ({', '.join(map(str, factors))})"
+    return "\n".join([f"In {lower} of the {len(pairs)} edits of `{INTERP_RECORD}` (code {cell}) the held-out editing loss "
+                      f"at {at} is below the kept checkpoint's (on average x{ratio:.3f} of it).",
+                      *(["", *dict.fromkeys(notes)] if notes else [])])

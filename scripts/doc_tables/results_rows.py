@@ -95,6 +95,8 @@ GAMMA_ROWS = [
 # training seed: 1200 rollouts per policy, enough to resolve the 3-point criterion of docs/method.md
 _W200 = "eval.robustness.seeds=200"
 _PT_W200 = f"more apply specs/push_t.yaml name=push_t_wide200 {SEEDS} {_W200} {NOPUB} runtime.threads=1"
+_PT_FRESH = (f"more apply specs/push_t.yaml name=push_t_interp0.5_fresh200 edit.interpolate=0.5 {SEEDS} {_W200} "
+             f"eval.robustness.seed_start=600000 {NOPUB}")
 WIDE200_ROWS = [
     Row("Original policy", "push_t_wide200", "base", _PT_W200),
     Row("MoRE (the spec: gamma 0.02)", "push_t_wide200", "edited", _PT_W200),
@@ -123,6 +125,17 @@ WIDE200_ROWS = [
     Row("MoRE on every demonstration of the dataset (150 + 150: the retain term sees as many finishing pushes as the "
         "base's training did; beyond the paper)", "push_t_all_demos_wide200", "edited",
         f"more apply specs/push_t.yaml name=push_t_all_demos_wide200 data.per_mode.left=150 data.per_mode.right=150 "
+        f"{SEEDS} {_W200} {NOPUB}"),
+    Row("MoRE halfway from the base to the edit in weight space (edit.interpolate=0.5: WiSE-FT's interpolation, its "
+        "factor fixed before the run; beyond the paper)", "push_t_interp0.5_wide200", "edited",
+        f"more apply specs/push_t.yaml name=push_t_interp0.5_wide200 edit.interpolate=0.5 {SEEDS} {_W200} {NOPUB}"),
+    Row("Original policy, 200 fresh wider starts per seed (reset seeds from 600000)", "push_t_interp0.5_fresh200",
+        "base", _PT_FRESH),
+    Row("MoRE halfway to the edit (edit.interpolate=0.5), 200 fresh wider starts per seed (reset seeds from 600000: "
+        "the confirmation on starts never used before)", "push_t_interp0.5_fresh200", "edited", _PT_FRESH),
+    Row("MoRE, interpolation factor chosen by the held-out editing loss (edit.interpolate=[0.25,0.5,0.75,1.0]; beyond "
+        "the paper)", "push_t_interp_auto_wide200", "edited",
+        "more apply specs/push_t.yaml name=push_t_interp_auto_wide200 edit.interpolate=[0.25,0.5,0.75,1.0] "
         f"{SEEDS} {_W200} {NOPUB}"),
 ]
 

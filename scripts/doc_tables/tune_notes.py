@@ -7,7 +7,7 @@ from record_tables import report
 
 #: the `more tune` records (docs/method.md, "Choosing the edit's settings"): their choice, and which results rows
 #: run it
-TUNE_RECORDS = ["tune_push_t", "tune_push_t_lr_ema"]
+TUNE_RECORDS = ["tune_push_t", "tune_push_t_lr_ema", "tune_push_t_interp", "tune_push_t_interp_initial"]
 
 
 def _spec_value(spec: dict, axis: str):
@@ -22,6 +22,37 @@ def _spec_value(spec: dict, axis: str):
     return EditSection().model_dump().get(field) if section == "edit" else None
 
 
+#: command-line overrides that change what is run or reported, not the method's settings
+_NOT_SETTINGS = ("name", "eval.", "publish.", "runtime.threads", "runtime.device", "output_dir", "zoo")
+
+
+def setting_overrides(command: str) -> list[str]:
+    """The overrides of a record's command that set the method's inputs or settings (``edit.lr=3e-5``,
+    ``runtime.trainable=film``, ``data.per_mode.left=150``), not where it runs or how much it evaluates."""
+    import shlex
+
+    out = []
+    for word in shlex.split(command)[1:]:
+        key, eq, _ = word.partition("=")
+        if word.startswith("-") or not eq or "/" in key:
+            continue
+        if not any(key == x or (x.endswith(".") and key.startswith(x)) for x in _NOT_SETTINGS):
+            out.append(word)
+    return out
+
+
+def _before(tune: dict, rep: dict) -> bool:
+    """Whether the tune was recorded before the row's run (a choice made afterwards did not choose its settings,
+    even where it agrees with them)."""
+    from datetime import datetime
+
+    def when(r):
+        return datetime.strptime(r["_recorded"], "%Y-%m-%dT%H:%M:%S%z") if r.get("_recorded") else None
+
+    t, r = when(tune), when(rep)
+    return t is not None and r is not None and t <= r
+
+
 def settings_note(rows) -> list[str]:
     """Which rows' edit settings are the choice of a `more tune` record on the same task, backbone and base, and
     which were set by hand (a row whose record has no `edit` section, a baseline, is neither)."""
@@ -34,10 +65,17 @@ def settings_note(rows) -> list[str]:
         if rep is None or not (rep.get("spec") or {}).get("edit"):
             continue
         base = (rep.get("base") or {}).get("checkpoint")
-        name, tune = next(((n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
-                           (rep.get("task"), rep.get("backbone"), base)), (None, None))
-        if tune is not None and all(_spec_value(rep["spec"], a) == v for a, v in tune["chosen"]["settings"].items()):
-            chosen.append(f"{row.name} (`{name}`)")
+        # the tunes on the same task, backbone and base, recorded before the row ran, whose every choice it uses
+        used = [(n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
+                (rep.get("task"), rep.get("backbone"), base) and _before(t, rep)
+                and all(_spec_value(rep["spec"], a) == v for a, v in t["chosen"]["settings"].items())]
+        axes = {a for _, t in used for a in t["chosen"]["settings"]}
+        others = [o for o in setting_overrides(rep.get("_command", "")) if o.partition("=")[0] not in axes]
+        names = " and ".join(f"`{n}`" for n, _ in used)
+        if used and not others:
+            chosen.append(f"{row.name} ({names})")
+        elif used:
+            hand.append(f"{row.name} ({', '.join(others)} by hand, the rest {names}'s choice)")
         else:
             hand.append(row.name)
     if not chosen and not hand:
