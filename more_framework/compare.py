@@ -19,6 +19,7 @@ from .progress import console  # noqa: E402
 from .report.model import AvgMax, BaseRef, CompareReport, CompareRow, Counts, Rates, SeedCounts, SeedResult  # noqa: E402
 from .report.plots import plot_rollouts  # noqa: E402
 from .resolve import create_method  # noqa: E402
+from .spec.loader import SpecError  # noqa: E402
 from .spec.schema import EditSpec, target_label  # noqa: E402
 from .zoo.provenance import plugin_fingerprints  # noqa: E402
 
@@ -84,6 +85,9 @@ def create_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
         field = f"-o {name}" if given else "method.options"
         created.append((create_method(reg, spec.policy.backbone, name, opts, source, field="--methods",
                                       options_field=field), opts))
+    problems = [p for method, _ in created for p in method.spec_problems(spec)]
+    if problems:
+        raise SpecError(source, problems)
     return created
 
 

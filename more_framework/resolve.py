@@ -392,12 +392,7 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
     problems = runtime_problems(spec.runtime, backbone) + evaluation_problems(spec, task)
-    edit = getattr(spec, "edit", None)
-    if getattr(edit, "interpolate", None) is not None and spec.runtime.dtype != "float32" and spec.runtime.lora is None:
-        problems.append(f"edit.interpolate: the interpolated weights would be rounded to runtime.dtype "
-                        f"{spec.runtime.dtype!r}, where an edit's change is a few units in the last place, so it "
-                        "would not be the factor times the change; use runtime.dtype float32, or runtime.lora (the "
-                        "adapters train and interpolate in float32)")
+    problems += method.spec_problems(spec)
     if spec.eval.ray is not None and importlib.util.find_spec("ray") is None:
         problems.append("eval.ray: distributed evaluation needs Ray, which is not installed (pip install -e "
                         "'.[ray]'); remove eval.ray for the local evaluation")

@@ -127,6 +127,11 @@ def test_compare_options_are_checked_before_any_work():
         create_methods(s, ["more", "cpl"], method_options={"cpl": {"alpa": 1}})
     ((cpl, opts),) = create_methods(s, ["cpl"], method_options={"cpl": {"alpha": 1, "val_every": 2}})
     assert opts == {"alpha": 1, "val_every": 2} and cpl.alpha == 1.0 and cpl.val_every == 2 and cpl.pairs == 16
+    # a method's own cross-section check (EditMethod.spec_problems) runs for the methods compared, and only theirs
+    s = load_spec(SPEC, ["runtime.dtype=bfloat16", "edit.interpolate=0.5"])
+    with pytest.raises(SpecError, match=r"edit.interpolate: the interpolated weights would be rounded"):
+        create_methods(s, ["cpl", "more"])
+    assert [m.name for m, _ in create_methods(s, ["cpl"])] == ["cpl"]
 
 
 def test_cpl_takes_its_budget_from_the_edit_section_only_through_its_own_option():

@@ -446,6 +446,13 @@ class EditMethod(ABC):
             return f"it supports: {', '.join(self.supported_backbones)}"
         return None
 
+    def spec_problems(self, spec) -> list[str]:
+        """What in ``spec`` the method cannot run with that its section models cannot see alone (a combination
+        with another section, e.g. an option that needs a ``runtime.dtype``): one ``field: why`` line each,
+        reported with the spec's other problems when it is resolved (and for every method ``more compare`` runs),
+        before any work. Optional: the default finds none."""
+        return []
+
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
         """Target-independent work for one training seed; returns information for the report."""
         return {}

@@ -39,6 +39,15 @@ class MoREMethod(EditMethod):
         self._classifiers: dict[int, object] = {}
         self._anchor_data: dict[int, object] = {}
 
+    def spec_problems(self, spec) -> list[str]:
+        edit, runtime = getattr(spec, "edit", None), spec.runtime
+        if getattr(edit, "interpolate", None) is not None and runtime.dtype != "float32" and runtime.lora is None:
+            return [f"edit.interpolate: the interpolated weights would be rounded to runtime.dtype "
+                    f"{runtime.dtype!r}, where an edit's change is a few units in the last place, so it would not "
+                    "be the factor times the change; use runtime.dtype float32, or runtime.lora (the adapters "
+                    "train and interpolate in float32)"]
+        return []
+
     def prepare(self, ctx: MethodContext, seed: int) -> dict:
         edit = ctx.section("edit", EditSection)
         if edit.anchor and not _has_anchor(ctx.base):  # before the classifier is fitted
