@@ -18,7 +18,7 @@ from .plugin_api.manager import default_registry  # noqa: E402
 from .progress import console  # noqa: E402
 from .report.model import AvgMax, BaseRef, CompareReport, CompareRow, Counts, Rates, SeedCounts, SeedResult  # noqa: E402
 from .report.plots import plot_rollouts  # noqa: E402
-from .resolve import create_method  # noqa: E402
+from .resolve import create_method, resolve_spec  # noqa: E402
 from .spec.loader import SpecError  # noqa: E402
 from .spec.schema import EditSpec, target_label  # noqa: E402
 from .zoo.provenance import plugin_fingerprints  # noqa: E402
@@ -85,7 +85,7 @@ def create_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
         field = f"-o {name}" if given else "method.options"
         created.append((create_method(reg, spec.policy.backbone, name, opts, source, field="--methods",
                                       options_field=field), opts))
-    problems = [p for method, _ in created for p in method.spec_problems(spec)]
+    problems = [p for method, _ in created for p in method.spec_problems(spec) or []]
     if problems:
         raise SpecError(source, problems)
     return created
@@ -100,7 +100,7 @@ def compare_methods(spec: EditSpec, methods: list[str], source: str = "<spec>",
         raise ValueError(f"publish.name {spec.publish.name!r} has no {{method}}: `more compare --publish` would file "
                          "every method's checkpoint under one name; put {method} in the name")
     created = create_methods(spec, methods, source, method_options)
-    p = prepare(spec, source)
+    p = prepare(spec, source, resolved=resolve_spec(spec, source=source, method_checks=False))
     try:
         # the compared methods' packages belong to the code fingerprint taken at the start (before any of them runs)
         p.code.setdefault("plugins", []).extend(plugin_fingerprints([m for m, _ in created]))

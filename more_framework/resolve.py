@@ -369,7 +369,12 @@ def _collision_problem(out: Path, overwrite: bool) -> str | None:
             "moved to superseded/ in it, nothing is deleted)")
 
 
-def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str = "<spec>") -> Resolved:
+def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str = "<spec>",
+                 method_checks: bool = True) -> Resolved:
+    """Every plugin the spec names, created and checked against each other, and its base checkpoint found, before
+    any work; a SpecError lists what is wrong. ``method_checks``: include the spec's own method's
+    :meth:`~more_framework.plugin_api.interfaces.EditMethod.spec_problems` (``more compare`` checks those of the
+    methods it runs instead)."""
     registry = registry or default_registry()
     task = _plugin(registry, "task", spec.task.name, spec.task.options, "task.name", source)
     _check_task_options(spec, task, source)
@@ -392,7 +397,8 @@ def resolve_spec(spec: EditSpec, registry: Registry | None = None, source: str =
         raise SpecError(source, [f"modes: {spec.modes} must be the task's modes {list(task.modes)} "
                                  "(the classifier is K-way over all of them)"])
     problems = runtime_problems(spec.runtime, backbone) + evaluation_problems(spec, task)
-    problems += method.spec_problems(spec)
+    if method_checks:
+        problems += method.spec_problems(spec) or []
     if spec.eval.ray is not None and importlib.util.find_spec("ray") is None:
         problems.append("eval.ray: distributed evaluation needs Ray, which is not installed (pip install -e "
                         "'.[ray]'); remove eval.ray for the local evaluation")

@@ -75,6 +75,67 @@ def base_now(rep: dict) -> tuple[str, str] | None:
     return (words[2], now) if now is not None and now != then else None
 
 
+#: spec fields that say where and under which name a run writes, not what it computes
+_BOOKKEEPING = ("name", "output_dir", "overwrite")
+_CLI = None
+
+
+def command_words(command: str) -> tuple[str, list[str]] | None:
+    """``(spec path, overrides)`` of an apply/compare/tune command, read with the CLI's own parser (so an option's
+    value, e.g. ``--grid edit.gamma=...``, is not taken for an override); ``None`` for another command or one that
+    does not parse."""
+    import shlex
+
+    import click
+    import typer.main
+
+    global _CLI
+    try:
+        words = shlex.split(command)
+    except ValueError:
+        return None
+    if len(words) < 3 or words[0] != "more" or words[1] not in ("apply", "compare", "tune"):
+        return None
+    if _CLI is None:
+        from more_framework.cli import app
+
+        _CLI = typer.main.get_command(app)
+    try:
+        params = _CLI.commands[words[1]].make_context(words[1], words[2:], resilient_parsing=True).params
+    except click.ClickException:
+        return None
+    return str(params["spec"]), list(params.get("overrides") or ())
+
+
+def _leaves(d, prefix: str = ""):
+    if isinstance(d, dict) and d:
+        for k, v in d.items():
+            yield from _leaves(v, f"{prefix}{k}.")
+    else:
+        yield prefix[:-1], d
+
+
+def spec_now(rep: dict) -> list[str] | None:
+    """The spec fields to which the record's command now resolves otherwise than its run did (the spec file or
+    a default changed since), as ``field: ran with A, now B``; ``[]`` when it resolves to the same; ``None`` when
+    it cannot be checked (another command, a spec file gone, a command that does not read back). Fields added
+    since the run are not compared (their defaults keep the old behaviour), nor those that only name outputs, nor
+    ``policy.checkpoint`` (:func:`base_now` says that)."""
+    from more_framework.spec.loader import SpecError, load_spec
+
+    then = (rep or {}).get("spec")
+    cmd = command_words(rep.get("_command") or "") if isinstance(then, dict) else None
+    if cmd is None or not (ROOT / cmd[0]).is_file():
+        return None
+    try:
+        spec = load_spec(ROOT / cmd[0], cmd[1])
+    except SpecError:
+        return None
+    now, ran = dict(_leaves(spec.model_dump(mode="json"))), dict(_leaves(then))
+    return [f"{k}: ran with {ran[k]!r}, now {v!r}" for k, v in now.items()
+            if k in ran and ran[k] != v and k.split(".")[0] not in _BOOKKEEPING and k != "policy.checkpoint"]
+
+
 def _plugin_prefixes(code: dict) -> list[str]:
     """The checkout folders (or, for plugins/methods, the modules) of the built-in plugins that took part."""
     out = []
@@ -122,7 +183,8 @@ def _presentation(path: str) -> bool:
 
 def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
     """``abc1234``, ``+dirty`` if the tree was dirty at the run's start, ``†`` if code changed since (a note
-    names the files), ``‡`` if its spec now names another base checkpoint (a note names both)."""
+    names the files), ``§`` if its command now resolves to another spec (a note names the fields), ``‡`` if its
+    spec now names another base checkpoint (a note names both)."""
     if rep is None:
         return ""
     code = rep.get("code") or {}
@@ -133,6 +195,11 @@ def code_cell(rep: dict | None, notes: list[str], label: str) -> str:
         cell += " †"
         shown = ", ".join(changed[:6]) + (f" and {len(changed) - 6} more" if len(changed) > 6 else "")
         notes.append(f"† {label}: ran on {commit}; its code has changed since in {shown}.")
+    drift = spec_now(rep)
+    if drift:
+        cell += " §"
+        shown = "; ".join(drift[:4]) + (f"; and {len(drift) - 4} more" if len(drift) > 4 else "")
+        notes.append(f"§ {label}: its command now resolves to another spec ({shown}); a re-run gives that one.")
     moved = base_now(rep)
     if moved:
         cell += " ‡"

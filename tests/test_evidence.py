@@ -93,6 +93,36 @@ def test_a_record_is_marked_when_its_spec_now_names_another_base():
     assert record_tables.base_now(rep) is None
 
 
+def test_a_record_is_marked_when_its_command_now_resolves_to_another_spec():
+    """§: the row's command, read with the CLI's parser and loaded now, gives another value of a field the run
+    had (the spec file or a default changed); output names, fields added since and option values are not
+    compared."""
+    from more_framework.spec.loader import load_spec
+
+    spec = load_spec(ROOT / "specs" / "push_t.yaml", ["edit.gamma=0.5"]).model_dump(mode="json")
+    rep = _report()
+    rep.update(spec=spec, base={"checkpoint": spec["policy"]["checkpoint"].removeprefix("zoo:")},
+               _command="more apply specs/push_t.yaml name=other output_dir=elsewhere --record x")
+    now = load_spec(ROOT / "specs" / "push_t.yaml").edit.gamma
+    assert record_tables.spec_now(rep) == [f"edit.gamma: ran with 0.5, now {now!r}"]
+    notes = []
+    assert record_tables.code_cell(rep, notes, "row").endswith("§")
+    assert notes == [f"§ row: its command now resolves to another spec (edit.gamma: ran with 0.5, now {now!r}); "
+                     "a re-run gives that one."]
+    # the override on its command line gives what it ran; a field the run did not have is not compared
+    rep["_command"] = "more apply specs/push_t.yaml edit.gamma=0.5 --record x"
+    del rep["spec"]["edit"]["tau"]
+    rep["spec"]["eval"]["seeds"] = 7
+    assert record_tables.spec_now(rep) == ["eval.seeds: ran with 7, now 50"]
+    rep["spec"]["eval"]["seeds"] = 50
+    assert record_tables.spec_now(rep) == [] and "§" not in record_tables.code_cell(rep, [], "row")
+    # a tune's grid is an option's value, not an override
+    rep["_command"] = "more tune specs/push_t.yaml edit.gamma=0.5 --grid edit.gamma=0.005,0.02 --record x"
+    assert record_tables.spec_now(rep) == []
+    rep["_command"] = "more train specs/train/push_t_dp_base.yaml"  # not an edit spec: not checked
+    assert record_tables.spec_now(rep) is None
+
+
 def test_a_run_on_a_dirty_tree_says_so():
     rep = _report()
     rep["code"]["git_dirty"] = True

@@ -1,6 +1,8 @@
 """MoRE on a problem small enough to check exactly: a Diffusion Policy that draws one of two action chunks
 (up or down) with equal probability is edited toward one of them, through the real classifier and gated edit."""
 
+import copy
+
 import pytest
 import torch
 
@@ -190,3 +192,25 @@ def test_interpolation_returns_the_point_between_base_and_edit_and_reports_its_h
     with pytest.raises(ValueError, match="interpolation factor"):
         from more_framework.method.edit import interpolate_weights
         interpolate_weights(half.policy, bimodal_policy, list(half.policy.parameters()), 1.5)
+
+
+def test_interpolation_moves_changed_buffers_too():
+    """A BatchNorm's running statistics that the edit changed (train mode) are interpolated with the weights;
+    an integer buffer (the batch count) and unchanged buffers are left as they are."""
+    from more_framework.method.edit import interpolate_weights
+
+    torch.manual_seed(0)
+    base = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4))
+    edited = copy.deepcopy(base)
+    edited.train()
+    for _ in range(3):
+        edited(torch.randn(16, 3) * 3 + 1)
+    with torch.no_grad():
+        edited[0].weight.add_(1.0)
+    mid = copy.deepcopy(edited)
+    interpolate_weights(mid, base, list(mid.parameters()), 0.25)
+    b, e, m = (x.state_dict() for x in (base, edited, mid))
+    assert not torch.equal(b["1.running_mean"], e["1.running_mean"])
+    for k in ("0.weight", "1.running_mean", "1.running_var"):
+        torch.testing.assert_close(m[k], b[k] + 0.25 * (e[k] - b[k]), rtol=0, atol=1e-6)
+    assert m["1.num_batches_tracked"] == e["1.num_batches_tracked"] == 3

@@ -51,6 +51,14 @@ def test_target_combinations(tmp_path):
     ("eval.seeds=abc", "eval.seeds: Input should be a valid integer"),
     ("edit.tau=1.5", "edit.tau: Input should be less than or equal to 1 (got 1.5)"),
     ("data.per_mode.up=3", "per_mode names ['up']"),
+    ("edit.interpolate=1.5", "edit.interpolate: each factor must lie in (0, 1] (1: the edit itself) (got 1.5)"),
+    ("edit.interpolate=[0.5,0]", "edit.interpolate: each factor must lie in (0, 1] (1: the edit itself) (got [0.5, 0"),
+    ("edit.interpolate=[]", "edit.interpolate: an empty list of factors (none: no interpolation) (got [])"),
+    ("edit.interpolate=[0.5,0.5]", "edit.interpolate: a factor repeats (got [0.5, 0.5])"),
+    ("edit.interpolate=true", "edit.interpolate: a factor in (0, 1] or a list of factors (none: no interpolation) "
+                              "(got True)"),
+    ("edit.interpolate=half", "edit.interpolate: a factor in (0, 1] or a list of factors (none: no interpolation) "
+                              "(got 'half')"),
 ])
 def test_errors_name_field_value_and_allowed(override, expected):
     with pytest.raises(SpecError) as e:

@@ -203,7 +203,7 @@ def test_a_grid_over_the_interpolation_runs_each_edit_once_and_scores_its_interp
     real_edit, real_scores = run.edit_policy, run.held_out_scores
 
     def counting_edit(base, extractor, classifier, data, target, cfg, seed=0, **kw):
-        calls.append((tuple(target), cfg.interpolate))
+        calls.append((tuple(target), cfg.interpolate, cfg.gamma))
         return real_edit(base, extractor, classifier, data, target, cfg, seed=seed, **kw)
 
     def keeping_scores(policy, base, *a, **k):
@@ -216,12 +216,21 @@ def test_a_grid_over_the_interpolation_runs_each_edit_once_and_scores_its_interp
     over = [f"zoo={ws / 'zoo'}", f"data.dataset={ws / 'demos'}", *TINY_EDIT, "targets=[[left]]",
             f"output_dir={tmp_path / 'out'}"]
     root = Path(__file__).resolve().parent.parent
-    rep = run.run_tune(root / "specs/push_t.yaml", over, {"edit.interpolate": [0.5, 1.0]})
-    assert calls == [(("left",), None)]  # one edit for both candidates
-    (p_half, base), (p_full, _) = policies.values()
+    # the factor is the grid's first axis: the candidates run grouped by gamma, so each edit is made once and
+    # dropped after its last factor
+    rep = run.run_tune(root / "specs/push_t.yaml", over, {"edit.interpolate": [0.5, 1.0], "edit.gamma": [0.02, 0.1]})
+    assert calls == [(("left",), None, 0.02), (("left",), None, 0.1)]
+    assert [c["settings"] for c in rep["candidates"]] == [  # reported in the grid's order
+        {"edit.interpolate": f, "edit.gamma": g} for f in (0.5, 1.0) for g in (0.02, 0.1)]
+    (p_half, base), (p_full, _) = list(policies.values())[:2]  # gamma 0.02 at 0.5, then at 1.0
     b, h, f = (dict(m.named_parameters()) for m in (base, p_half, p_full))
     assert any(not torch.equal(b[k], f[k]) for k in b)
     for k in b:
         torch.testing.assert_close(h[k], b[k].lerp(f[k], 0.5), rtol=0, atol=1e-6)
-    half, full = (c["per_target"][0] for c in rep["candidates"])
-    assert half["best_step"] == full["best_step"]
+    # the shared edit's copy scores as the separate edit at that factor does (interpolated inside the edit)
+    calls.clear()
+    alone = run.run_tune(root / "specs/push_t.yaml", [*over, "edit.interpolate=0.5"], {"edit.gamma": [0.02]})
+    assert calls == [(("left",), 0.5, 0.02)]
+    shared, own = rep["candidates"][0]["per_target"][0], alone["candidates"][0]["per_target"][0]
+    for key in ("redirected", "redirected_base", "retain_ratio"):
+        assert shared[key] == pytest.approx(own[key], rel=1e-5), key

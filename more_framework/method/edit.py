@@ -217,7 +217,9 @@ def interpolate_weights(policy: Policy, base: Policy, params: list[torch.nn.Para
     WiSE-FT does for fine-tuned models. Same modules and shapes, so the inference cost is the base's.
 
     LoRA adapters (``runtime.lora``: the weight change is ``B A``, with ``B`` zero in the base) are interpolated in
-    ``B`` alone, so that the merged change is exactly ``factor`` times the edit's."""
+    ``B`` alone, so that the merged change is exactly ``factor`` times the edit's. Floating-point buffers that the
+    edit changed (a BatchNorm's running statistics, updated while the edit ran in train mode) are interpolated
+    the same way, so that the whole state lies on that line."""
     if not 0 < factor <= 1:
         raise ValueError(f"the interpolation factor must lie in (0, 1], got {factor}")
     base_of, trained = dict(base.named_parameters()), {id(p) for p in params}
@@ -228,3 +230,8 @@ def interpolate_weights(policy: Policy, base: Policy, params: list[torch.nn.Para
         if b is None or b.shape != p.shape:
             raise ValueError(f"cannot interpolate {name}: the base has no parameter of that name and shape")
         p.copy_(b.to(p.device, p.dtype).lerp(p, factor))
+    base_buffers = dict(base.named_buffers())
+    for name, buf in policy.named_buffers():
+        b = base_buffers.get(name)
+        if buf.is_floating_point() and b is not None and b.shape == buf.shape and not torch.equal(b.to(buf), buf):
+            buf.copy_(b.to(buf.device, buf.dtype).lerp(buf, factor))

@@ -148,6 +148,9 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
     if not seeds:
         raise ValueError("no training seeds to tune on")
     r = resolve_spec(spec, source=str(path))
+    problems = list(dict.fromkeys(p for cs in specs for p in r.method.spec_problems(cs) or []))
+    if problems:  # a candidate's own combination the method cannot run (e.g. a factor in a bfloat16 runtime)
+        raise SpecError(str(path), problems)
     threads_before = torch.get_num_threads()
     if spec.runtime.threads is not None:
         torch.set_num_threads(spec.runtime.threads)
@@ -169,9 +172,17 @@ def run_tune(path: Path, overrides: list[str], grid: dict[str, list[Any]], seeds
             classifiers[str(seed)] = {"val_accuracy": clf.val_accuracy, "best_epoch": clf.best_epoch,
                                       "wall_s": time.time() - t}
             # with edit.interpolate in the grid: one edit per setting that candidates differ from only by it
+            # (run grouped by that setting, so that each edit is dropped once its last factor is scored)
             edits: dict | None = {} if "edit.interpolate" in grid else None
-            last_use = {_edit_key(cs.edit, t): i for i, cs in enumerate(specs) for t in cs.target_sets()}
-            for i, (point, cs) in enumerate(zip(points, specs)):
+            order = list(range(len(specs)))
+            if edits is not None:
+                group = {}
+                for i, cs in enumerate(specs):
+                    group.setdefault(_edit_key(cs.edit, ()), i)
+                order.sort(key=lambda i: (group[_edit_key(specs[i].edit, ())], i))
+            last_use = {_edit_key(specs[i].edit, t): i for i in order for t in specs[i].target_sets()}
+            for i in order:
+                point, cs = points[i], specs[i]
                 for target in cs.target_sets():
                     res = _edit(edits, base, r.extractor, clf.classifier, data, target, cs.edit, seed)
                     sc = held_out_scores(res.policy, base, r.extractor, clf.classifier, data, target,

@@ -81,9 +81,19 @@ class EditSection(_Strict):
 
     @field_validator("interpolate", mode="before")
     @classmethod
-    def _no_bools(cls, v):
-        if isinstance(v, bool) or (isinstance(v, list | tuple) and any(isinstance(f, bool) for f in v)):
-            raise ValueError(f"edit.interpolate: factors are numbers in (0, 1], got {v}")
+    def _numbers(cls, v):
+        """Numbers (or a list of them) only: not a boolean, not a word (one message, not one per union branch)."""
+        def number(f):
+            if isinstance(f, bool):
+                return False
+            try:
+                float(f)
+                return True
+            except (TypeError, ValueError):
+                return False
+
+        if v is not None and not (number(v) or (isinstance(v, list | tuple) and all(number(f) for f in v))):
+            raise ValueError("a factor in (0, 1] or a list of factors (none: no interpolation)")
         return v
 
     @field_validator("interpolate")
@@ -91,12 +101,12 @@ class EditSection(_Strict):
     def _factors(cls, v):
         factors = v if isinstance(v, list) else [] if v is None else [v]
         if isinstance(v, list) and not v:
-            raise ValueError("edit.interpolate: an empty list of factors (none: no interpolation)")
+            raise ValueError("an empty list of factors (none: no interpolation)")
         bad = [f for f in factors if not 0 < f <= 1]
         if bad:
-            raise ValueError(f"edit.interpolate: each factor must lie in (0, 1] (1: the edit itself), got {bad}")
+            raise ValueError("each factor must lie in (0, 1] (1: the edit itself)")
         if len(set(factors)) != len(factors):
-            raise ValueError(f"edit.interpolate: the factors {factors} repeat")
+            raise ValueError("a factor repeats")
         return v
 
     @model_validator(mode="after")

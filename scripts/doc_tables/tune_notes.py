@@ -3,7 +3,7 @@ block of docs/method.md both read it."""
 
 from __future__ import annotations
 
-from record_tables import report
+from record_tables import command_words, report
 
 #: the `more tune` records (docs/method.md, "Choosing the edit's settings"): their choice, and which results rows
 #: run it
@@ -22,6 +22,13 @@ def _spec_value(spec: dict, axis: str):
     return EditSection().model_dump().get(field) if section == "edit" else None
 
 
+def _same(axis: str, value, chosen) -> bool:
+    """Whether a row's value of ``axis`` is the tune's choice; ``edit.interpolate`` 1 is no interpolation."""
+    if axis == "edit.interpolate":
+        value, chosen = (1.0 if x is None else x for x in (value, chosen))
+    return value == chosen
+
+
 #: command-line overrides that change what is run or reported, not the method's settings
 _NOT_SETTINGS = ("name", "eval.", "publish.", "runtime.threads", "runtime.device", "output_dir", "zoo")
 
@@ -29,13 +36,10 @@ _NOT_SETTINGS = ("name", "eval.", "publish.", "runtime.threads", "runtime.device
 def setting_overrides(command: str) -> list[str]:
     """The overrides of a record's command that set the method's inputs or settings (``edit.lr=3e-5``,
     ``runtime.trainable=film``, ``data.per_mode.left=150``), not where it runs or how much it evaluates."""
-    import shlex
-
+    words = command_words(command)
     out = []
-    for word in shlex.split(command)[1:]:
-        key, eq, _ = word.partition("=")
-        if word.startswith("-") or not eq or "/" in key:
-            continue
+    for word in words[1] if words else []:
+        key = word.partition("=")[0]
         if not any(key == x or (x.endswith(".") and key.startswith(x)) for x in _NOT_SETTINGS):
             out.append(word)
     return out
@@ -68,7 +72,7 @@ def settings_note(rows) -> list[str]:
         # the tunes on the same task, backbone and base, recorded before the row ran, whose every choice it uses
         used = [(n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
                 (rep.get("task"), rep.get("backbone"), base) and _before(t, rep)
-                and all(_spec_value(rep["spec"], a) == v for a, v in t["chosen"]["settings"].items())]
+                and all(_same(a, _spec_value(rep["spec"], a), v) for a, v in t["chosen"]["settings"].items())]
         axes = {a for _, t in used for a in t["chosen"]["settings"]}
         others = [o for o in setting_overrides(rep.get("_command", "")) if o.partition("=")[0] not in axes]
         names = " and ".join(f"`{n}`" for n, _ in used)
