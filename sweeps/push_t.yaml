@@ -26,7 +26,7 @@ cells:
     spec: specs/push_t.yaml
     record: push_t_tau{edit.tau}
     grid: {edit.tau: [0.2, 0.7, 1.0]}
-    overrides: [*g5, *seeds, *nopub]
+    overrides: [*g5, *seeds, *nopub, runtime.threads=1]
   - kind: apply
     spec: specs/push_t.yaml
     record: push_t_gamma0.02
