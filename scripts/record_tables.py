@@ -77,6 +77,9 @@ def base_now(rep: dict) -> tuple[str, str] | None:
 
 #: spec fields that say where and under which name a run writes, not what it computes
 _BOOKKEEPING = ("name", "output_dir", "overwrite")
+#: spec fields that add a measurement without changing the others: a record made before one existed is not marked
+#: because a spec now turns it on (its table reads "not run" where the measurement is missing)
+_ADDITIVE = ("eval.robustness",)
 _CLI = None
 
 
@@ -118,9 +121,9 @@ def _leaves(d, prefix: str = ""):
 def spec_now(rep: dict) -> list[str] | None:
     """The spec fields to which the record's command now resolves otherwise than its run did (the spec file or
     a default changed since), as ``field: ran with A, now B``; ``[]`` when it resolves to the same; ``None`` when
-    it cannot be checked (another command, a spec file gone, a command that does not read back). Fields added
-    since the run are not compared (their defaults keep the old behaviour), nor those that only name outputs, nor
-    ``policy.checkpoint`` (:func:`base_now` says that)."""
+    it cannot be checked (another command, a spec file gone, a command that does not read back). A field added
+    since the run is compared with its default (the behaviour the run had), except those in ``_ADDITIVE``; fields
+    that only name outputs are not compared, nor ``policy.checkpoint`` (:func:`base_now` says that)."""
     from more_framework.spec.loader import SpecError, load_spec
 
     then = (rep or {}).get("spec")
@@ -132,8 +135,51 @@ def spec_now(rep: dict) -> list[str] | None:
     except SpecError:
         return None
     now, ran = dict(_leaves(spec.model_dump(mode="json"))), dict(_leaves(then))
-    return [f"{k}: ran with {ran[k]!r}, now {v!r}" for k, v in now.items()
-            if k in ran and ran[k] != v and k.split(".")[0] not in _BOOKKEEPING and k != "policy.checkpoint"]
+    out = []
+    for k, v in now.items():
+        if k.split(".")[0] in _BOOKKEEPING or k == "policy.checkpoint" or _is_additive(k):
+            continue
+        if k in ran:
+            if ran[k] != v:
+                out.append(f"{k}: ran with {ran[k]!r}, now {v!r}")
+            continue
+        found, default = _added_default(spec, then, k)
+        if found and default != v:
+            out.append(f"{k}: added since the run (its default {default!r} is the run's behaviour), now {v!r}")
+    return out
+
+
+def _is_additive(key: str) -> bool:
+    return any(key == a or key.startswith(a + ".") for a in _ADDITIVE)
+
+
+def _added_default(spec, then: dict, key: str) -> tuple[bool, object]:
+    """``(True, value)``: the schema default of ``key`` (a leaf of the spec's JSON dump) where ``key`` or a section
+    above it did not exist when the record's run resolved its spec; a field added since keeps the old behaviour at
+    its default. ``(False, None)`` where that cannot be read (a field without a default, a value that is not a
+    section of the schema)."""
+    from pydantic import BaseModel
+    from pydantic_core import to_jsonable_python
+
+    parts = key.split(".")
+    obj, ran = spec, then
+    for i, part in enumerate(parts):
+        if not isinstance(obj, BaseModel) or part not in type(obj).model_fields:
+            return False, None
+        if isinstance(ran, dict) and part in ran:
+            obj, ran = getattr(obj, part), ran[part]
+            continue
+        info = type(obj).model_fields[part]
+        if info.is_required():
+            return False, None
+        value = info.get_default(call_default_factory=True)
+        value = to_jsonable_python(value)
+        for sub in parts[i + 1:]:
+            if not isinstance(value, dict) or sub not in value:
+                return False, None
+            value = value[sub]
+        return True, value
+    return False, None
 
 
 def _plugin_prefixes(code: dict) -> list[str]:

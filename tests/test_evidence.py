@@ -95,8 +95,8 @@ def test_a_record_is_marked_when_its_spec_now_names_another_base():
 
 def test_a_record_is_marked_when_its_command_now_resolves_to_another_spec():
     """§: the row's command, read with the CLI's parser and loaded now, gives another value of a field the run
-    had (the spec file or a default changed); output names, fields added since and option values are not
-    compared."""
+    had (the spec file or a default changed), or a field added since at another value than its default (the
+    behaviour the run had); output names, additive measurements and option values are not compared."""
     from more_framework.spec.loader import load_spec
 
     spec = load_spec(ROOT / "specs" / "push_t.yaml", ["edit.gamma=0.5"]).model_dump(mode="json")
@@ -109,9 +109,16 @@ def test_a_record_is_marked_when_its_command_now_resolves_to_another_spec():
     assert record_tables.code_cell(rep, notes, "row").endswith("§")
     assert notes == [f"§ row: its command now resolves to another spec (edit.gamma: ran with 0.5, now {now!r}); "
                      "a re-run gives that one."]
-    # the override on its command line gives what it ran; a field the run did not have is not compared
+    # the override on its command line gives what it ran; a field the run did not have is compared with its default
     rep["_command"] = "more apply specs/push_t.yaml edit.gamma=0.5 --record x"
     del rep["spec"]["edit"]["tau"]
+    assert record_tables.spec_now(rep) == []  # the spec leaves tau at its default
+    rep["_command"] = "more apply specs/push_t.yaml edit.gamma=0.5 edit.tau=0.7 --record x"
+    assert record_tables.spec_now(rep) == ["edit.tau: added since the run (its default 0.5 is the run's "
+                                           "behaviour), now 0.7"]
+    del rep["spec"]["eval"]["robustness"]  # an added measurement alone does not change what the run measured
+    rep["_command"] = "more apply specs/push_t.yaml edit.gamma=0.5 --record x"
+    assert record_tables.spec_now(rep) == []
     rep["spec"]["eval"]["seeds"] = 7
     assert record_tables.spec_now(rep) == ["eval.seeds: ran with 7, now 50"]
     rep["spec"]["eval"]["seeds"] = 50
