@@ -16,8 +16,10 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="more: behaviour uncloning of robot policies with MoRE (Mode Redirection).")
 spec_app = typer.Typer(no_args_is_help=True, help="Validate edit specs and show their schema.")
 zoo_app = typer.Typer(no_args_is_help=True, help="List, inspect and export checkpoints of the zoo.")
+dataset_app = typer.Typer(no_args_is_help=True, help="Verify and seal demonstration datasets.")
 app.add_typer(spec_app, name="spec")
 app.add_typer(zoo_app, name="zoo")
+app.add_typer(dataset_app, name="dataset")
 
 #: the spec `more apply` runs when it is given none
 DEFAULT_SPEC = "specs/knife_handover.yaml"
@@ -374,6 +376,40 @@ def demos(
     except _errors() as e:
         _fail(e)
     console.print(f"wrote {len(eps)} episodes to {out} ({stats})")
+
+
+@dataset_app.command("seal")
+def dataset_seal(path: Path = typer.Argument(..., help="dataset directory written without checksums")):
+    """Add checksums to a dataset written by an older version (checksums.json beside its files, which stay
+    unchanged, so its fingerprint does too): every later load verifies them."""
+    from .data.episodes import seal_dataset
+
+    try:
+        written = seal_dataset(path)
+    except _errors() as e:
+        _fail(e)
+    console.print(f"sealed {path}: {written}")
+
+
+@dataset_app.command("verify")
+def dataset_verify(path: Path = typer.Argument(..., help="dataset directory")):
+    """Read a dataset in full and check it against its checksums (exit 2 with the reason if it does not match)."""
+    import warnings
+
+    from .data.episodes import DatasetWarning, load_episodes
+    from .zoo.provenance import dataset_fingerprint
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DatasetWarning)
+            eps, _ = load_episodes(path)
+    except _errors() as e:
+        _fail(e)
+    unverified = [w for w in caught if issubclass(w.category, DatasetWarning)]
+    state = f"[yellow]not verified[/yellow]: {unverified[0].message}" if unverified else "checksums match"
+    console.print(f"{path}: {len(eps)} episodes, {state}; fingerprint {dataset_fingerprint(path)}", highlight=False)
+    if unverified:
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -57,7 +57,16 @@ from more_framework.atomic import (
     restore_interrupted,
     umask,
 )
-from more_framework.data.episodes import DatasetError, DatasetWarning, Episode, load_episodes, save_episodes
+from more_framework.data.episodes import (
+    SEAL_FILE,
+    DatasetError,
+    DatasetWarning,
+    Episode,
+    load_episodes,
+    save_episodes,
+    seal_dataset,
+)
+from more_framework.zoo.provenance import dataset_fingerprint
 
 #: faults injected per test, by category (docs/reliability.md is generated from these tables)
 FAULTS = {
@@ -70,6 +79,8 @@ FAULTS = {
     'test_concurrent_writers': {'concurrent writers': 14},
     'test_second_trainer_fails_fast': {'concurrent writers': 1, 'existing outputs written over': 2},
     'test_corrupt_dataset_is_one_clear_error': {'corrupt or forged inputs': 6},
+    'test_sealing_an_older_dataset_verifies_every_later_load_and_keeps_its_fingerprint': {
+        'corrupt or forged inputs': 4, 'existing outputs written over': 1},
     'test_save_episodes_refuses_an_existing_dataset': {'existing outputs written over': 1},
 }
 
@@ -458,12 +469,57 @@ def test_corrupt_dataset_is_one_clear_error(tmp_path):
         load_episodes(d)
 
 
-def test_shipped_dataset_without_checksums_loads_with_a_warning_and_is_not_modified():
-    d = ROOT / "datasets" / "push_t" / "demos"
+def test_sealing_an_older_dataset_verifies_every_later_load_and_keeps_its_fingerprint(tmp_path):
+    d = _dataset(tmp_path / "old")
+    _strip_checksums(d)  # as an older version wrote it
+    before = dataset_fingerprint(d)
+    files = {f.name: f.read_bytes() for f in d.iterdir()}
+    with pytest.warns(DatasetWarning, match="more dataset seal"):
+        load_episodes(d)
+    assert seal_dataset(d) == d / SEAL_FILE
+    assert {f.name: f.read_bytes() for f in d.iterdir() if f.name != SEAL_FILE} == files  # its files unchanged
+    assert dataset_fingerprint(d) == before
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)  # a sealed dataset loads verified, without the warning
+        assert [len(e) for e in load_episodes(d)[0]] == [5, 7, 6]
+    seal = (d / SEAL_FILE).read_bytes()
+    with pytest.raises(OutputExistsError):  # never replaced
+        seal_dataset(d)
+    assert (d / SEAL_FILE).read_bytes() == seal
+    with pytest.raises(DatasetError, match="checksums in its meta.json already"):  # a new dataset has its own
+        seal_dataset(_dataset(tmp_path / "new"))
+
+    f = d / "episodes.safetensors"
+    data = bytearray(f.read_bytes())
+    data[-3] ^= 0x01
+    f.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=r"episodes\.safetensors: does not match its sha256 in checksums\.json"):
+        load_episodes(d)
+    f.write_bytes(files["episodes.safetensors"])
+    (d / "meta.json").write_text((d / "meta.json").read_text().replace('"left"', '"rigt"', 1))
+    with pytest.raises(DatasetError, match=r"meta\.json: does not match its sha256 in checksums\.json"):
+        load_episodes(d)
+    (d / SEAL_FILE).write_text("{}")
+    with pytest.raises(DatasetError, match="checksums.json: not a more-episodes-checksums/1 file"):
+        load_episodes(d)
+
+    bad = _dataset(tmp_path / "corrupt")  # a corrupt dataset is not vouched for: nothing is written
+    _strip_checksums(bad)
+    _truncate(bad / "episodes.safetensors")
+    with pytest.raises(DatasetError, match="unreadable"):
+        seal_dataset(bad)
+    assert not (bad / SEAL_FILE).exists()
+
+
+@pytest.mark.parametrize("task", ["push_t", "push_wall", "push_pillars"])
+def test_shipped_datasets_are_sealed_and_verify(task):
+    d = ROOT / "datasets" / task / "demos"
     before = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in d.iterdir()}
-    with pytest.warns(DatasetWarning, match="no checksums"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
         eps, _ = load_episodes(d)
-    assert eps and {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in d.iterdir()} == before
+    assert eps and (d / SEAL_FILE).is_file()
+    assert {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in d.iterdir()} == before  # reading changes nothing
 
 
 def test_save_episodes_refuses_an_existing_dataset(tmp_path):

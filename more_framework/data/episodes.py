@@ -21,11 +21,15 @@ from pathlib import Path
 import numpy as np
 from safetensors.numpy import load_file, save_file
 
-from ..atomic import atomic_directory, check_output_dir
+from ..atomic import OutputExistsError, atomic_directory, check_output_dir, write_text_atomic
 
 FORMAT = "more-episodes/1"
 DATA_FILE = "episodes.safetensors"
 META_FILE = "meta.json"
+#: the checksums of a dataset written before save_episodes wrote them (``seal_dataset``): beside its files, so that
+#: they stay byte-identical (and the dataset's fingerprint in zoo provenance and run records stays the same)
+SEAL_FILE = "checksums.json"
+SEAL_FORMAT = "more-episodes-checksums/1"
 
 
 class DatasetError(ValueError):
@@ -154,24 +158,65 @@ def _read_meta(file: Path) -> dict:
 
 
 def _verify_checksums(path: Path, meta: dict) -> None:
-    """Check the metadata's own digest and each data file's sha256; warn when the dataset has none."""
+    """Check the metadata's own digest and each data file's sha256 (or, for an older dataset, the files' sha256s in
+    its ``checksums.json``); warn when the dataset has none."""
     sums = meta.get("checksums")
     if sums is None and "meta_sha256" not in meta:
-        warnings.warn(f"{path} has no checksums (written by an older version): it cannot be verified; write it "
-                      "again with save_episodes / `more demos` to add them", DatasetWarning, stacklevel=3)
+        if (path / SEAL_FILE).exists():
+            _verify_files(path, _read_seal(path / SEAL_FILE), SEAL_FILE)
+            return
+        warnings.warn(f"{path} has no checksums (written by an older version): it cannot be verified; "
+                      f"`more dataset seal {path}` adds them beside its files (which stay unchanged)",
+                      DatasetWarning, stacklevel=3)
         return
     if meta.get("meta_sha256") != _meta_digest(meta):
         raise DatasetError(f"{path / META_FILE}: does not match its checksum (meta_sha256): the file was modified or "
                            "is corrupt")
     if not isinstance(sums, dict) or DATA_FILE not in sums:
         raise DatasetError(f"{path / META_FILE}: corrupt metadata, no checksum of {DATA_FILE}")
+    _verify_files(path, sums, META_FILE)
+
+
+def _verify_files(path: Path, sums: dict, listed_in: str) -> None:
     for name, digest in sums.items():
         f = path / name
         if not f.is_file():
-            raise DatasetError(f"{f}: missing (the dataset's metadata lists it)")
+            raise DatasetError(f"{f}: missing (the dataset's {listed_in} lists it)")
         if sha256_file(f) != digest:
-            raise DatasetError(f"{f}: does not match its sha256 in {META_FILE}: the file is truncated, corrupt or "
+            raise DatasetError(f"{f}: does not match its sha256 in {listed_in}: the file is truncated, corrupt or "
                                "was modified; regenerate the dataset")
+
+
+def _read_seal(file: Path) -> dict[str, str]:
+    try:
+        seal = json.loads(file.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{file}: not valid JSON, the file is truncated or corrupt ({e})") from None
+    files = seal.get("files") if isinstance(seal, dict) else None
+    if not isinstance(seal, dict) or seal.get("format") != SEAL_FORMAT or not isinstance(files, dict) \
+            or set(files) != {META_FILE, DATA_FILE} or not all(isinstance(v, str) for v in files.values()):
+        raise DatasetError(f"{file}: not a {SEAL_FORMAT} file with the sha256 of {META_FILE} and {DATA_FILE}")
+    return files
+
+
+def seal_dataset(path: str | Path) -> Path:
+    """Add checksums to a dataset written without them (before save_episodes wrote them), as ``checksums.json``
+    beside its files, which are not changed: every later load verifies them. The dataset is read in full first (a
+    corrupt or inconsistent one is a :class:`DatasetError` and nothing is written); a dataset that has checksums, or
+    a ``checksums.json`` already, is refused. Returns the path of the file written."""
+    path = Path(path)
+    if not (path / META_FILE).exists():
+        raise FileNotFoundError(f"{path} is not a dataset directory (no {META_FILE})")
+    meta = _read_meta(path / META_FILE)
+    if "checksums" in meta or "meta_sha256" in meta:
+        raise DatasetError(f"{path} has checksums in its {META_FILE} already; nothing to seal")
+    if (path / SEAL_FILE).exists():
+        raise OutputExistsError(f"{path / SEAL_FILE} exists; it is never replaced")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DatasetWarning)
+        load_episodes(path)  # every array read and checked against the metadata before it is vouched for
+    files = {META_FILE: sha256_file(path / META_FILE), DATA_FILE: sha256_file(path / DATA_FILE)}
+    return write_text_atomic(path / SEAL_FILE, json.dumps({"format": SEAL_FORMAT, "files": files}, indent=1) + "\n")
 
 
 def _read_arrays(file: Path) -> dict[str, np.ndarray]:

@@ -139,9 +139,14 @@ def plugin_fingerprints(plugins: list) -> list[dict]:
 def dataset_fingerprint(path: str | Path) -> str:
     """sha256 of a dataset directory's files (names and contents), read in blocks: our datasets and LeRobotDataset
     roots (whose videos may be larger than memory) alike."""
+    from ..data.episodes import META_FILE, SEAL_FILE
+
     path = Path(path)
     h = hashlib.sha256()
-    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+    # a seal of one of our datasets (checksums added later, beside its files) only vouches for the others: the
+    # fingerprint stays the same
+    seal = path / SEAL_FILE if (path / META_FILE).is_file() else None
+    for f in sorted(p for p in path.rglob("*") if p.is_file() and p != seal):
         h.update(str(f.relative_to(path)).encode())
         with open(f, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 20), b""):
