@@ -11,15 +11,16 @@ loaded in.
 
 What a method returns is turned back into the base's network by :func:`finalize_policy`: adapters merged into
 the weights they adapt (``W + (alpha / r) B A``, added to the base's own weights in float32) and removed, every
-tensor the edit did not train taken from the base as loaded, a tensor trained in another dtype taken as the base's
+parameter the edit did not train taken from the base as loaded (buffers, e.g. BatchNorm statistics, as the edit left
+them), a tensor trained in another dtype taken as the base's
 own plus the change the edit made to it (so no precision is lost to the runtime dtype where the edit changed
 nothing), every tensor in the dtype the policy was loaded with, its value rounded through the checkpoint's own dtype
 (:meth:`Backbone.checkpoint_dtypes`), so that what is evaluated is exactly what is published, and
 :func:`saved_dtypes` saves it in that dtype. The result has the base's modules, state-dict keys, shapes and
 dtypes: the zero-inference-cost claim holds for LoRA edits too.
 
-With the defaults (``cpu``, ``float32``, ``editable``, no checkpointing, no LoRA) the runtime policy is the base
-policy itself and nothing here runs: the edit is what it always was.
+With the defaults (``cpu``, ``float32``, ``editable``, no checkpointing, no LoRA; any ``threads``) the runtime
+policy is the base policy itself and nothing here runs: the edit is what it always was.
 """
 
 from __future__ import annotations
@@ -91,8 +92,9 @@ def device_problems(field: str, device: str) -> list[str]:
 
 
 def only_device(runtime: RuntimeSection) -> bool:
-    """The runtime changes nothing but the device: the base policy itself is what methods edit."""
-    return runtime.model_copy(update={"device": "cpu"}) == RuntimeSection()
+    """The runtime changes nothing but the device (and torch's CPU threads, which change no weight): the base
+    policy itself is what methods edit."""
+    return runtime.model_copy(update={"device": "cpu", "threads": None}) == RuntimeSection()
 
 
 def runtime_problems(runtime: RuntimeSection, backbone) -> list[str]:
@@ -268,6 +270,7 @@ def finalize_policy(edited: nn.Module, base: nn.Module, file_dtypes: dict[str, t
             parent, _, child = name.rpartition(".")
             setattr(edited.get_submodule(parent) if parent else edited, child, layer.get_base_layer())
     reference = base.state_dict()
+    param_names = {n for n, _ in edited.named_parameters()}
     with torch.no_grad():
         for k, t in edited.state_dict(keep_vars=True).items():
             ref = reference.get(k)
@@ -275,8 +278,8 @@ def finalize_policy(edited: nn.Module, base: nn.Module, file_dtypes: dict[str, t
                 continue
             if k in deltas:
                 v = ref.float() + deltas[k].to(ref.device)
-            elif state is not None and state.kept is not None and k not in state.kept:
-                v = ref
+            elif state is not None and state.kept is not None and k not in state.kept and k in param_names:
+                v = ref  # a parameter the edit was not to train (buffers, e.g. BatchNorm statistics, keep the edit's)
             elif t.dtype != ref.dtype:  # trained in another dtype: its change, added to the base's own tensor
                 change = t.detach().float() - ref.to(t.dtype).float()
                 v = ref if not change.any() else ref.float() + change

@@ -115,6 +115,8 @@ def test_the_default_runtime_is_the_old_edit():
     assert prepare_policy(base, spec.runtime) is base  # the methods edit the base policy itself, as before
     assert not needs_finalize(spec.runtime, base, torch_dtypes(dict.fromkeys(base.state_dict(), "F32")))
     assert load_spec(PUSH_T, ["runtime.threads=1"]).runtime.is_default  # where it runs, not what the edit is
+    threads = load_spec(PUSH_T, ["runtime.threads=1"]).runtime
+    assert prepare_policy(base, threads) is base and not needs_finalize(threads, base, {})
     # the device alone changes nothing else either
     assert prepare_policy(base, RuntimeSection(device="auto")) is base
     assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -352,6 +354,45 @@ def test_trainable_groups_restrict_what_an_edit_changes(trainable, allowed, requ
     changed = changed_keys(finalize_policy(edit(rt, batch), base, {}), base)
     assert changed and all(k.startswith(allowed) for k in changed), changed
     assert all(any(k.startswith(r) for k in changed) for r in required), changed
+
+
+class _NormPolicy(torch.nn.Module):
+    """A linear layer and a BatchNorm, whose ``editable_parameters`` leave the BatchNorm out."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = torch.nn.Linear(3, 4)
+        self.norm = torch.nn.BatchNorm1d(4)
+
+    def forward(self, x):
+        return self.norm(self.lin(x))
+
+    def editable_parameters(self):
+        return list(self.lin.parameters())
+
+
+@pytest.mark.parametrize("runtime", [RuntimeSection(dtype="bfloat16"), RuntimeSection(trainable="all")])
+def test_a_runtime_edit_keeps_the_buffers_the_edit_changed(runtime):
+    """The parameters an edit was not to train come back from the base; buffers (BatchNorm statistics) are the
+    edited network's state, as with the default runtime, where the edit is the base policy's copy itself."""
+    torch.manual_seed(0)
+    base = _NormPolicy()
+    rt = prepare_policy(base, runtime)
+    assert rt is not base
+    edited = copy.deepcopy(rt)
+    with torch.no_grad():
+        edited.norm.running_mean.add_(0.7)  # what a training-mode forward does to BatchNorm's statistics
+        edited.norm.num_batches_tracked.add_(1)
+        edited.norm.weight.add_(1.0)  # not among the trained parameters under "editable"
+        edited.lin.weight.add_(0.5)
+    out = finalize_policy(edited, base, {})
+    assert not torch.allclose(out.norm.running_mean, base.norm.running_mean)
+    assert out.norm.num_batches_tracked.item() == 1
+    assert not torch.equal(out.lin.weight, base.lin.weight)
+    if runtime.trainable == "editable":
+        assert torch.equal(out.norm.weight, base.norm.weight)  # untrained parameter: the base's
+    else:
+        assert torch.equal(out.norm.weight, base.norm.weight + 1.0)
 
 
 def test_trainable_all_includes_the_vision_tower_that_editable_leaves_out():
