@@ -226,8 +226,9 @@ def test_only_changed_code_makes_a_record_dirty():
 
 
 def test_the_settings_note_says_which_overrides_were_set_by_hand(monkeypatch):
-    """A row is `more tune`'s choice only when it uses every choice of a tune on its base and nothing else of the
-    method's was overridden on its command line; where-it-runs and how-much-it-evaluates overrides do not count."""
+    """A row is `more tune`'s choice only when it takes every setting for which that tune is the latest recorded before
+    the row started, on its base, and nothing else of the method's was overridden on its command line;
+    where-it-runs and how-much-it-evaluates overrides do not count."""
     from doc_tables import tune_notes
 
     cmd = ("more apply specs/push_t.yaml name=x edit.lr=3e-5 'eval.training_seeds=[0,1,2]' eval.robustness.seeds=200 "
@@ -251,7 +252,20 @@ def test_the_settings_note_says_which_overrides_were_set_by_hand(monkeypatch):
         def __init__(self, name):
             self.name, self.src, self.kind = name, name, "edited"
 
-    note = "\n".join(tune_notes.settings_note([Row("plain"), Row("lr"), Row("paper"), Row("early")]))
+    rows["mid"] = {**rep([], 0.02, "2026-12-01T11:00:00+0000"), "started": "2026-12-01T09:00:00+0000"}
+    names = [Row("plain"), Row("lr"), Row("paper"), Row("early"), Row("mid")]
+    note = "\n".join(tune_notes.settings_note(names))
     assert "by `more tune`: plain (`tune_x`)." in note
-    # a row that ran before the tune was not chosen by it, even where its settings agree
-    assert "set by hand: lr (edit.lr=3e-5 by hand, the rest `tune_x`'s choice); paper; early." in note
+    # a row that started before the tune was recorded was not chosen by it, even where its settings agree
+    assert ("set by hand: lr (by hand: edit.lr=3e-5; the rest `tune_x`'s choice); paper (by hand: edit.gamma=0.005 "
+            "against `tune_x`'s 0.02); early; mid.") in note
+    # a later tune over another setting speaks for it: a row that leaves it at its default did not take its choice
+    rows["tune_y"] = {**tune, "chosen": {"settings": {"edit.ema": 0.999}}, "_recorded": "2026-12-01T12:00:00+0000"}
+    monkeypatch.setattr(tune_notes, "TUNE_RECORDS", ["tune_x", "tune_y"])
+    note = "\n".join(tune_notes.settings_note(names))
+    assert "plain (by hand: edit.ema=None against `tune_y`'s 0.999; the rest `tune_x`'s choice)" in note
+    # and a later tune over the same setting replaces the earlier's choice
+    rows["tune_y"]["chosen"]["settings"] = {"edit.gamma": 0.005}
+    note = "\n".join(tune_notes.settings_note(names))
+    assert "by `more tune`: paper (`tune_y`)." in note
+    assert "plain (by hand: edit.gamma=0.02 against `tune_y`'s 0.005)" in note

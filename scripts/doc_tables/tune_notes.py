@@ -47,20 +47,24 @@ def setting_overrides(command: str) -> list[str]:
 
 
 def _before(tune: dict, rep: dict) -> bool:
-    """Whether the tune was recorded before the row's run (a choice made afterwards did not choose its settings,
-    even where it agrees with them)."""
+    """Whether the tune was recorded before the row's run started (a choice made afterwards, or while it ran, did
+    not choose its settings, even where it agrees with them); a record without its start time counts from its end."""
     from datetime import datetime
 
-    def when(r):
-        return datetime.strptime(r["_recorded"], "%Y-%m-%dT%H:%M:%S%z") if r.get("_recorded") else None
+    def when(stamp):
+        return datetime.strptime(stamp, "%Y-%m-%dT%H:%M:%S%z") if stamp else None
 
-    t, r = when(tune), when(rep)
+    t, r = when(tune.get("_recorded")), when(rep.get("started") or rep.get("_recorded"))
     return t is not None and r is not None and t <= r
 
 
 def settings_note(rows) -> list[str]:
     """Which rows' edit settings are the choice of a `more tune` record on the same task, backbone and base, and
-    which were set by hand (a row whose record has no `edit` section, a baseline, is neither)."""
+    which were set by hand (a row whose record has no `edit` section, a baseline, is neither).
+
+    For each setting, the tune that speaks for it is the latest one recorded before the row's run started whose
+    grid has it; a row whose value differs from that tune's choice set it by hand, even where an older tune chose
+    its value."""
     tunes = [(n, t) for n, t in ((n, report(n)) for n in TUNE_RECORDS) if t is not None]
     chosen, hand = [], []
     for row in rows:
@@ -70,19 +74,30 @@ def settings_note(rows) -> list[str]:
         if rep is None or not (rep.get("spec") or {}).get("edit"):
             continue
         base = (rep.get("base") or {}).get("checkpoint")
-        # the tunes on the same task, backbone and base, recorded before the row ran, whose every choice it uses
-        used = [(n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
-                (rep.get("task"), rep.get("backbone"), base) and _before(t, rep)
-                and all(_same(a, _spec_value(rep["spec"], a), v) for a, v in t["chosen"]["settings"].items())]
-        axes = {a for _, t in used for a in t["chosen"]["settings"]}
-        others = [o for o in setting_overrides(rep.get("_command", "")) if o.partition("=")[0] not in axes]
-        names = " and ".join(f"`{n}`" for n, _ in used)
+        earlier = sorted(((n, t) for n, t in tunes if (t["task"], t["backbone"], t["base"]) ==
+                          (rep.get("task"), rep.get("backbone"), base) and _before(t, rep)),
+                         key=lambda nt: nt[1]["_recorded"])
+        speaks: dict[str, tuple[str, object]] = {}  # axis -> (the latest tune with it, its choice)
+        for n, t in earlier:
+            for a, v in t["chosen"]["settings"].items():
+                speaks[a] = (n, v)
+        against, missed = [], set()
+        for a, (n, v) in speaks.items():
+            mine = _spec_value(rep["spec"], a)
+            if not _same(a, mine, v):
+                against.append(f"{a}={mine} against `{n}`'s {v}")
+                missed.add(n)
+        # a tune is the row's choice only where the row takes every setting that tune still speaks for
+        used = [n for n, _ in earlier if n in {m for m, _ in speaks.values()} and n not in missed]
+        others = [o for o in setting_overrides(rep.get("_command", ""))
+                  if o.partition("=")[0] not in speaks] + against
+        names = " and ".join(f"`{n}`" for n in used)
         if used and not others:
             chosen.append(f"{row.name} ({names})")
         elif used:
-            hand.append(f"{row.name} ({', '.join(others)} by hand, the rest {names}'s choice)")
+            hand.append(f"{row.name} (by hand: {', '.join(others)}; the rest {names}'s choice)")
         else:
-            hand.append(row.name)
+            hand.append(row.name + (f" (by hand: {', '.join(against)})" if against else ""))
     if not chosen and not hand:
         return []
     out = ["", "Edit settings (generated from the records):", ""]
