@@ -76,17 +76,28 @@ def modules_used() -> list[str]:
     from .zoo.provenance import repo_root
 
     root = repo_root()
+    packages = {}  # package -> (its folder in the checkout, the folder it was imported from)
+    for name, folder in (("more_framework", "more_framework"), ("more_plugins", "plugins")):
+        pkg = sys.modules.get(name)
+        where = getattr(pkg, "__path__", None)
+        if where:
+            packages[name] = (folder, Path(list(where)[0]).resolve())
     out = set()
-    for mod in list(sys.modules.values()):
+    for name, mod in list(sys.modules.items()):
         f = getattr(mod, "__file__", None)
-        if not f:
+        top = name.partition(".")[0]
+        if not f or not f.endswith(".py") or top not in packages:
             continue
+        folder, imported_from = packages[top]
+        # by the package's own folder, so that a run from another checkout (a worktree whose editable install
+        # points elsewhere) still names the files as this checkout's layout has them
         try:
-            rel = Path(f).resolve().relative_to(root)
+            out.add(str(Path(folder) / Path(f).resolve().relative_to(imported_from)))
         except ValueError:
-            continue
-        if rel.parts and rel.parts[0] in ("more_framework", "plugins") and rel.suffix == ".py":
-            out.add(str(rel))
+            try:
+                out.add(str(Path(f).resolve().relative_to(root)))
+            except ValueError:
+                continue
     return sorted(out)
 
 

@@ -216,7 +216,11 @@ def changed_files(rep: dict) -> list[str]:
     now = current_files()
     used = rep.get("modules_used")
     if used is not None:
-        deps = [k for k in used if not _presentation(k)]
+        deps = {k for k in used if not _presentation(k)}
+        if not any(k.startswith("plugins/") for k in used):
+            # a run whose plugins were imported from another checkout (a worktree sharing an editable install)
+            # listed none: the folders of the built-in plugins that took part stand for them
+            deps |= {k for k in set(files) | set(now) if k.startswith("plugins/") and depends_on(k, code)}
         return sorted(k for k in deps if files.get(k) != now.get(k))
     then = {k: v for k, v in files.items() if depends_on(k, code)}
     now = {k: v for k, v in now.items() if depends_on(k, code)}

@@ -74,6 +74,25 @@ def test_with_the_modules_a_run_used_only_those_count():
 
     used = modules_used()
     assert "more_framework/records.py" in used and all(u.endswith(".py") for u in used)
+    # a record that lists modules but no plugin ones (its plugins came from another checkout's editable install):
+    # the folders of the plugins that took part count, and a plugin module of another one still does not
+    rep = _report(**{"plugins/push_t/env.py": "8" * 16, "plugins/knife_handover/task.py": "9" * 16})
+    rep["modules_used"] = ["more_framework/engine.py"]
+    assert record_tables.changed_files(rep) == ["plugins/push_t/env.py"]
+    rep["modules_used"] = ["more_framework/engine.py", "plugins/diffusion_policy/backbone.py"]
+    assert record_tables.changed_files(rep) == []
+
+
+def test_modules_used_names_files_by_package_wherever_they_were_imported_from(monkeypatch, tmp_path):
+    """A run in a worktree whose editable install points at another checkout still lists its plugin modules, by
+    their place in the layout (plugins/...), not by where the interpreter found them."""
+    import more_plugins.push_t.task  # noqa: F401
+    from more_framework import records
+    from more_framework.zoo import provenance
+
+    monkeypatch.setattr(provenance, "repo_root", lambda: tmp_path)  # this checkout holds neither package
+    used = records.modules_used()
+    assert "plugins/push_t/task.py" in used and "more_framework/records.py" in used
 
 
 def test_a_record_is_marked_when_its_spec_now_names_another_base():
