@@ -288,3 +288,16 @@ def test_the_settings_note_says_which_overrides_were_set_by_hand(monkeypatch):
     note = "\n".join(tune_notes.settings_note(names))
     assert "by `more tune`: paper (`tune_y`)." in note
     assert "plain (by hand: edit.gamma=0.02 against `tune_y`'s 0.005)" in note
+
+
+def test_every_rate_of_the_markdown_report_carries_its_interval():
+    """Per-seed SR in the results table and the failure report's rates: with their 95 % Wilson intervals."""
+    from more_framework.report.markdown import _ci, _seed_sr
+    from more_framework.report.model import Rates
+
+    seed = Rates(n=50, completed=50, completed_in_target=46, sr=92.0, tcr=100.0)
+    lo, hi = wilson_interval(46, 50)
+    assert _seed_sr(seed) == f"92 [{lo:.0f}-{hi:.0f}]"
+    assert _seed_sr(Rates(n=50, sr=92.0, tcr=100.0)) == "92"  # no counts kept (an old report): the point alone
+    with_ci = Rates(n=50, completed=50, completed_in_target=46, sr=92.0, tcr=100.0, sr_ci95=[lo, hi])
+    assert _ci(with_ci, "sr") == f"92.0 [{lo:.1f}, {hi:.1f}]"

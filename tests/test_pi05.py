@@ -184,6 +184,8 @@ def test_prefix_ignores_actions_and_padding_is_not_attended(tiny):
 def test_prompt_format_and_state_bins():
     bins = discretize_state(np.array([-1.0, -0.999, 0.0, 0.5, 0.9999, 1.0, 3.0]))
     assert bins.tolist() == [0, 0, 128, 192, 255, 255, 255]
+    # openpi's and LeRobot's rule (their checkpoints): below -1 is bin -1, above 1 is 255
+    assert discretize_state(np.array([-3.0, -1.0, 0.0, 3.0]), clip=False).tolist() == [-1, 0, 128, 255]
     assert pi05_prompt(" pick_up\nthe cube ", [0, 128]) == "Task: pick up the cube, State: 0 128;\nAction: "
     tok = ByteTokenizer()
     assert tok.encode("A") == [tok.bos_id, 3 + 65]
@@ -396,8 +398,10 @@ def _rename(state: dict, lerobot: bool) -> dict:
 
 
 def test_load_lerobot_layout(tmp_path):
+    # a LeRobot-trained policy: its state bins as LeRobot's digitize makes them (no clip)
     cfg = Pi05Config.tiny(image_keys=("observation.images.base_0_rgb",), state_key="observation.state",
-                          max_state_dim=6, state_normalization="quantiles", action_normalization="quantiles")
+                          max_state_dim=6, state_normalization="quantiles", action_normalization="quantiles",
+                          state_bins_clip=False)
     policy = _foreign_policy(cfg)
     state = _rename(policy.state_dict(), lerobot=True)
     assert "model.paligemma_with_expert.paligemma.model.language_model.layers.1.mlp.gate_proj.weight" in state
@@ -436,7 +440,7 @@ def test_load_lerobot_layout(tmp_path):
 
 def test_load_openpi_layout(tmp_path):
     cfg = Pi05Config.tiny(image_keys=("base_0_rgb",), state_normalization="quantiles",
-                          action_normalization="quantiles")
+                          action_normalization="quantiles", state_bins_clip=False)  # as openpi bins the state
     policy = _foreign_policy(cfg)
     state = _rename(policy.state_dict(), lerobot=False)
     vt = "paligemma_with_expert.paligemma.model.vision_tower.vision_model."

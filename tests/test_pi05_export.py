@@ -25,7 +25,10 @@ FIXTURE = ROOT / "tests" / "fixtures" / "lerobot" / "pi05_export_check.json"
 
 
 def edited_tiny(mode: str, **kw):
-    """A tiny π0.5 with random weights and statistics of ``mode`` for state and action."""
+    """A tiny π0.5 with random weights and statistics of ``mode`` for state and action, binning the state as
+    LeRobot and openpi do (``state_bins_clip`` false; a policy trained with the clip differs from what their stacks
+    run only where the normalised state lies below -1: docs/pi05.md)."""
+    kw.setdefault("state_bins_clip", False)
     p = tiny_policy(seed=3, state_normalization=mode, action_normalization=mode, **kw)
     p.state_normalizer.set_stats(all_stats(p.config.state_dim, 1))
     p.action_normalizer.set_stats(all_stats(p.config.action_dim, 2))

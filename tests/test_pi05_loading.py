@@ -19,6 +19,7 @@ from more_plugins.pi05 import checkpoint_io as io
 from more_plugins.pi05 import plugin as pi05_plugin
 from more_plugins.pi05.backbone import Pi05Backbone
 from more_plugins.pi05.config import Pi05Config
+from more_plugins.pi05.loading import plan_load
 from more_plugins.pi05.normalizer import AffineNormalizer
 from more_plugins.pi05.policy import Pi05Policy
 from more_plugins.pi05.stats import StatsError
@@ -157,7 +158,9 @@ def test_openpi_libero_stats_two_levels_below_assets_and_dims_from_stats(tmp_pat
     torch.testing.assert_close(policy.action_normalizer.normalize(x), ref)
     torch.testing.assert_close(policy.action_normalizer.unnormalize(ref), x, atol=1e-5, rtol=1e-5)
     err = capsys.readouterr().err
-    assert "discrete_state_input" in err and "pi05_libero" in err  # the assumed default, said out loud
+    # not in openpi's config.json: taken from pi05_libero's training config (its statistics are libero's), said
+    assert c.discrete_state_input is False and "discrete_state_input: false, as openpi's pi05_libero" in err
+    assert c.state_bins_clip is False  # openpi's digitize as it is
     assert "action_dim" in err and "padded" in err
     chunk = policy.predict_action_chunk(obs_for(c), torch.Generator().manual_seed(0))
     assert chunk.shape == (2, 4, 7)
@@ -209,10 +212,14 @@ def test_discrete_state_input_false_keeps_the_state_out_of_the_prompt(tmp_path, 
     torch.testing.assert_close(a1, a2)
 
 
-def test_openpi_mean_std_flag_and_unsupported_modes(tmp_path, libero_weights):
+def test_openpi_mean_std_flag_and_unsupported_modes(tmp_path, libero_weights, capsys):
     d = openpi_dir(tmp_path, libero_weights, LIBERO_CONFIG | {"use_quantile_norm": False})
     s, a = all_stats(8, 0), all_stats(7, 1)
     write_openpi_stats(d / "norm_stats.json", s, a)  # a top-level file is found too
+    plan = plan_load(d, overrides=ARCH | {"image_size": 16})
+    # statistics of no known release: π0.5's default, said out loud
+    assert plan.config.discrete_state_input is True
+    assert any("assuming True" in n for n in plan.notices)
     policy = Pi05Backbone(overrides=ARCH | {"image_size": 16}).load(d)
     assert policy.config.action_normalization == "mean_std"
     x = torch.randn(4, 8)
@@ -306,6 +313,20 @@ def test_lerobot_prompt_padding_follows_the_release(lerobot_dir, capsys):
     assert len(new.prompts(obs)[0].split("State: ")[1].split(";")[0].split()) == 3
     forced = load_lerobot(lerobot_dir, lerobot_config(max_state_dim=6), overrides={"max_state_dim": None})
     assert forced.config.max_state_dim is None
+
+
+def test_states_outside_the_range_are_written_as_the_foreign_stack_writes_them(lerobot_dir):
+    """LeRobot and openpi digitize the normalised state without clipping: below -1 is bin -1 (our own checkpoints,
+    trained with the clip, keep bin 0)."""
+    write_lerobot_stats(lerobot_dir, all_stats(3, 0), all_stats(2, 1))
+    policy = load_lerobot(lerobot_dir, lerobot_config(use_relative_actions=False))
+    assert policy.config.state_bins_clip is False
+    obs = obs_for(policy.config)
+    obs[policy.config.state_key] = torch.tensor([[[-1e3, 0.0, 1e3]]] * 2)
+    state = policy.prompts(obs)[0].split("State: ")[1].split(";")[0].split()
+    assert state[0] == "-1" and state[2] == "255"
+    ours = Pi05Config.from_dict({**policy.config.to_dict(), "state_bins_clip": True})
+    assert Pi05Config.from_dict({k: v for k, v in ours.to_dict().items() if k != "state_bins_clip"}).state_bins_clip
 
 
 def test_lerobot_relative_actions_are_relative_to_the_state(lerobot_dir, lerobot_weights):

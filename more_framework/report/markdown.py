@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..eval.metrics import wilson_interval
 from .model import Rates, RunReport, SummaryRow
 
 
@@ -60,6 +61,14 @@ def header(r: RunReport) -> list[str]:
         ""]
 
 
+def _seed_sr(s: Rates) -> str:
+    """One training seed's SR with its 95 % interval: ``92 [81-97]``."""
+    ci = s.get("sr_ci95")
+    if ci is None and s.completed_in_target is not None and s.n:
+        ci = list(wilson_interval(s.completed_in_target, s.n))
+    return f"{s.sr:.0f}" + (f" [{ci[0]:.0f}-{ci[1]:.0f}]" if ci else "")
+
+
 def targets_table(r: RunReport) -> list[str]:
     """Base and edited SR / TCR per target, with intervals, counts and the SR of each training seed."""
     L = ["## Results per target", "",
@@ -69,7 +78,7 @@ def targets_table(r: RunReport) -> list[str]:
          "|---|---|---|---|---|---|---|---|"]
     for t in r.targets:
         b, e = t.base, t.edited
-        per = ", ".join(f"{s.sr:.0f}" for s in e.per_seed)
+        per = ", ".join(_seed_sr(s) for s in e.per_seed)
         done = "?" if e.completed is None else e.completed
         in_s = "?" if e.completed_in_target is None else e.completed_in_target
         L.append(f"| {t.label} | {_ci(b, 'sr')} | {_ci(b, 'tcr')} | {b.n} | {_ci(e, 'sr')} | {_ci(e, 'tcr')} | "
@@ -167,10 +176,12 @@ def failure_markdown(rep: RunReport) -> str:
          f"    {rep.failed.error}", "", f"- base policy: `{rep.base.checkpoint}` ({rep.backbone})",
          f"- method: `{rep.method}`", "", "## Completed before the failure", ""]
     if rep.completed:
-        L += ["| target S | training seed | edited SR | edited TCR | rollouts | zoo entry |", "|---|---|---|---|---|---|"]
+        L += ["Rates in percent with 95 % Wilson intervals.", "",
+              "| target S | training seed | edited SR | edited TCR | rollouts | zoo entry |", "|---|---|---|---|---|---|"]
         for d in rep.completed:
             e = d.edited
-            L.append(f"| {d.label} | {d.training_seed} | {e.sr:.1f} | {e.tcr:.1f} | {e.n} | {d.zoo_entry or '-'} |")
+            L.append(f"| {d.label} | {d.training_seed} | {_ci(e, 'sr')} | {_ci(e, 'tcr')} | {e.n} | "
+                     f"{d.zoo_entry or '-'} |")
     else:
         L.append("No target was edited and evaluated.")
     return "\n".join(L + [""])

@@ -302,6 +302,7 @@ def config_from_lerobot(cfg: dict, overrides: dict | None = None, *, stats_dims=
         tokenizer_max_length=int(cfg.get("tokenizer_max_length", 200)),
         freeze_vision=True,
         discrete_state_input=bool(cfg.get("discrete_state_input", True)),  # LeRobot's π0.5 always writes it
+        state_bins_clip=False,
         state_normalization=_lerobot_mode(modes["STATE"], "state"),
         action_normalization=_lerobot_mode(modes["ACTION"], "action"),
         **SIGLIP_SO400M,
@@ -326,20 +327,34 @@ def _weights_action_dim(shapes: dict[str, tuple] | None) -> int | None:
     return None
 
 
-def _openpi_discrete_state(cfg: dict, notices: list[str]) -> bool:
-    """``discrete_state_input`` as the config records it, else π0.5's default (``True``) with a notice: openpi's
-    PyTorch export writes only action_dim / action_horizon / the variants, and ``pi05_libero`` used ``False``."""
+#: openpi's released fine-tunes whose training config sets ``discrete_state_input`` otherwise than π0.5's default:
+#: the asset id their statistics are stored under (``assets/<asset id>/norm_stats.json``) -> (config name, value)
+OPENPI_RELEASES = {"physical-intelligence/libero": ("pi05_libero", False)}
+
+
+def _openpi_discrete_state(cfg: dict, notices: list[str], asset_id: str | None = None) -> bool:
+    """``discrete_state_input`` as the config records it; else as the training config of the openpi release whose
+    statistics the checkpoint carries (``OPENPI_RELEASES``: ``pi05_libero`` was trained with ``False``); else
+    π0.5's default (``True``). openpi's PyTorch export writes only action_dim / action_horizon / the variants, so
+    the last two are said in a notice."""
     if "discrete_state_input" in cfg:
         return bool(cfg["discrete_state_input"])
+    if asset_id in OPENPI_RELEASES:
+        name, value = OPENPI_RELEASES[asset_id]
+        notices.append(f"openpi config.json does not record discrete_state_input: {str(value).lower()}, as openpi's "
+                       f"{name} training config sets it (the checkpoint's statistics are {asset_id}'s); for a "
+                       f"checkpoint trained otherwise on that data pass overrides: {{discrete_state_input: "
+                       f"{str(not value).lower()}}}")
+        return value
     notices.append("openpi config.json does not record discrete_state_input: assuming True (π0.5's default, the state "
-                   "is written into the prompt). openpi's pi05_libero was trained with False: for it pass overrides: "
-                   "{discrete_state_input: false}")
+                   "is written into the prompt). openpi's pi05_libero was trained with False: for a checkpoint trained "
+                   "so pass overrides: {discrete_state_input: false}")
     return True
 
 
 def config_from_openpi(cfg: dict, overrides: dict | None = None, state_dim: int | None = None, *,
                        stats_dims=None, weight_shapes: dict[str, tuple] | None = None,
-                       notices: list[str] | None = None) -> Pi05Config:
+                       notices: list[str] | None = None, asset_id: str | None = None) -> Pi05Config:
     """Map openpi's ``config.json`` of a converted PyTorch model (``action_dim``, ``action_horizon``,
     ``paligemma_variant``, ``action_expert_variant``; all optional) to :class:`Pi05Config`.
 
@@ -362,13 +377,14 @@ def config_from_openpi(cfg: dict, overrides: dict | None = None, state_dim: int 
         action_dim=action_dim, state_dim=int(s_dim or action_dim), image_keys=OPENPI_IMAGE_KEYS,
         state_key="state", chunk_size=horizon, n_action_steps=horizon, max_action_dim=max_action,
         max_state_dim=None, image_size=224, tokenizer_max_length=int(cfg.get("max_token_len", 200)),
+        state_bins_clip=False,
         state_normalization=mode, action_normalization=mode,
         **SIGLIP_SO400M,
         **_variant(cfg.get("paligemma_variant", "gemma_2b")),
         **_variant(cfg.get("action_expert_variant", "gemma_300m"), "expert_"),
     )
     if "discrete_state_input" not in overrides:
-        d["discrete_state_input"] = _openpi_discrete_state(cfg, notices)
+        d["discrete_state_input"] = _openpi_discrete_state(cfg, notices, asset_id)
     if "relative_action_mask" not in overrides and "relative_action_mask" not in cfg:
         notices.append("openpi config.json does not record delta-action transforms: assuming absolute actions (for a "
                        "checkpoint trained with DeltaActions pass overrides: {relative_action_mask: [...]})")

@@ -61,6 +61,9 @@ class Pi05Config(PolicyConfig):
     #: write the discretised state into the prompt (π0.5's recipe); ``False``: openpi's ``discrete_state_input=False``
     #: prompt, ``<instruction>`` then ``"\n"`` with no state (openpi's ``pi05_libero`` was trained so)
     discrete_state_input: bool = True
+    #: a normalised state below -1 goes to bin 0 (our recipe: the checkpoints this framework trained); ``False``:
+    #: openpi's and LeRobot's ``digitize(...) - 1`` as they are, which writes ``-1`` for it (set by their loaders)
+    state_bins_clip: bool = True
     #: per action dimension, whether the model predicts it relative to the current (raw) state, ``action - state``
     #: (LeRobot's ``use_relative_actions``); ``None``: absolute actions
     relative_action_mask: tuple[bool, ...] | None = None

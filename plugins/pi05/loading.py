@@ -155,10 +155,21 @@ def plan_load(directory: str | Path, *, overrides: dict | None = None, norm_stat
         cfg = io.config_from_lerobot(raw, overrides, stats_dims=dims, pipeline=pipeline, notices=notices)
     else:
         shapes = {k: v.shape for k, v in header.items()}
-        cfg = io.config_from_openpi(raw, overrides, stats_dims=dims, weight_shapes=shapes, notices=notices)
+        cfg = io.config_from_openpi(raw, overrides, stats_dims=dims, weight_shapes=shapes, notices=notices,
+                                    asset_id=_asset_id(directory, path))
     tok = resolve_tokenizer(cfg, directory, notices)
     norms = _normalizers(cfg, layout, (s_state, s_action), path, _lerobot_eps(pipeline), notices)
     return LoadPlan(directory, layout, files, header, raw, cfg, norms, tok, notices)
+
+
+def _asset_id(directory: Path, stats_path) -> str | None:
+    """openpi's asset id of the statistics file (``assets/<id>/norm_stats.json`` -> ``<id>``), if it lies there."""
+    if stats_path is None:
+        return None
+    try:
+        return Path(stats_path).resolve().parent.relative_to((directory / "assets").resolve()).as_posix()
+    except ValueError:
+        return None
 
 
 def require_tokenizer(plan: LoadPlan) -> None:

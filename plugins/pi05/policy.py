@@ -75,7 +75,7 @@ class Pi05Policy(Policy):
         state = self.state_normalizer.normalize(self._current(obs[self.config.state_key]).float().to(self.device))
         if self.config.max_state_dim is not None:
             state = F.pad(state, (0, self.config.max_state_dim - state.shape[-1]))
-        return discretize_state(state.detach().cpu().numpy())
+        return discretize_state(state.detach().cpu().numpy(), clip=self.config.state_bins_clip)
 
     def prompts(self, obs: dict) -> list[str]:
         """``"Task: ..., State: <256-bin state>;\\nAction: "`` per sample (state normalised first); the cleaned

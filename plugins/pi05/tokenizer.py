@@ -29,11 +29,13 @@ log = logging.getLogger(__name__)
 STATE_BINS = 256
 
 
-def discretize_state(state: np.ndarray) -> np.ndarray:
-    """Bin indices ``0..255`` of a normalised state: ``digitize(s, linspace(-1, 1, 257)[:-1]) - 1``.
-
-    Values outside ``[-1, 1]`` are clipped first (openpi would write ``-1`` for values below -1)."""
-    s = np.clip(np.asarray(state, dtype=np.float64), -1.0, 1.0)
+def discretize_state(state: np.ndarray, clip: bool = True) -> np.ndarray:
+    """Bin indices of a normalised state: ``digitize(s, linspace(-1, 1, 257)[:-1]) - 1``, openpi's and LeRobot's
+    rule, which gives ``0..255`` inside ``[-1, 1]``, ``255`` above it and ``-1`` below it; ``clip`` (the recipe
+    of the checkpoints this framework trains, ``Pi05Config.state_bins_clip``) puts values below -1 in bin 0."""
+    s = np.asarray(state, dtype=np.float64)
+    if clip:
+        s = np.clip(s, -1.0, 1.0)
     return np.digitize(s, bins=np.linspace(-1, 1, STATE_BINS + 1)[:-1]) - 1
 
 

@@ -65,10 +65,17 @@ def zoo_block() -> str:
             if (entry.ref, x["id"]) in used:
                 ev.setdefault("modules_used", used[(entry.ref, x["id"])])
             modes = ", ".join(f"{m} {c}" for m, c in sorted(ev["modes"].items()))
-            srs = ", ".join(f"{k} {v['sr']:.0f}" for k, v in ev["targets"].items())
+            srs = ", ".join(f"{k} {_target_sr(v)}" for k, v in ev["targets"].items())
             lines.append(f"| `{entry.ref}` | {kind} | `{x['id']}` | {ev['n']} | {rate(ev['completed'], ev['n'])} "
                          f"| {modes} | {srs} | {code_cell(ev, notes, entry.ref + ' ' + x['id'])} |")
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
+
+
+def _target_sr(v: dict) -> str:
+    """A single-mode SR with its 95 % interval where the evaluation kept its counts (all do since they were added)."""
+    if v.get("completed_in_target") is not None and v.get("n"):
+        return rate(v["completed_in_target"], v["n"], 0)
+    return f"{v['sr']:.0f} (no counts)"
 
 
 def _command_of(prov: dict) -> str:
