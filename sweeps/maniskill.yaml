@@ -10,6 +10,12 @@ cells:
     spec: specs/push_wall.yaml
     record: push_wall_demos
     overrides: [&seeds "eval.training_seeds=[0,1,2]", &nopub publish.enabled=false]
+  # more tune's gamma (results/records/tune_push_wall_gamma_initial.json: --score initial over 0.002 / 0.005 / 0.01 /
+  # 0.02) from the standard and the wider starts
+  - kind: apply
+    spec: specs/push_wall.yaml
+    record: push_wall_tuned
+    overrides: [edit.gamma=0.01, *seeds, *nopub, runtime.threads=1]
   - kind: apply
     spec: specs/push_pillars.yaml
     record: push_pillars_4to1

@@ -146,6 +146,9 @@ WALL_ROWS = [
     Row("Original policy", "push_wall_demos", "base", _PW + BASE_ROWS, "37.0 / 38.0 | 74.0 / 74.0"),
     Row("MoRE (demos 30L + 30R, gamma 0.002)", "push_wall_demos", "edited", _PW,
         "80.7 / 80.7 | 80.7 / 80.7"),
+    Row("MoRE (gamma 0.01: more tune's choice from 0.002 / 0.005 / 0.01 / 0.02, scored at the held-out initial "
+        "states)", "push_wall_tuned", "edited",
+        f"more apply specs/push_wall.yaml name=push_wall_tuned edit.gamma=0.01 {SEEDS} {NOPUB} runtime.threads=1"),
     Row("CPL", "push_wall_compare", "compare:cpl", _PW_CMP, "50.7 / 58.7 | 53.0 / 61.3"),
     Row("DynaGuide", "push_wall_compare", "compare:dynaguide", _PW_CMP,
         "70.0 / 73.3 | 71.3 / 73.3"),
