@@ -44,3 +44,16 @@ cells:
     spec: specs/push_pillars.yaml
     record: push_pillars_compare  # 1 training seed
     methods: [cpl, dynaguide]
+  # the `more tune` records on Push-Wall (docs/method.md): the interpolation factor and gamma, scored at the
+  # held-out initial states
+  - kind: tune
+    spec: specs/push_wall.yaml
+    record: tune_push_wall_interp_initial
+    candidates: ["edit.interpolate=0.25,0.5,0.75,1.0"]
+    score: initial
+  - kind: tune
+    spec: specs/push_wall.yaml
+    record: tune_push_wall_gamma_initial
+    candidates: ["edit.gamma=0.002,0.005,0.01,0.02"]
+    score: initial
+    overrides: [runtime.threads=1]

@@ -113,3 +113,23 @@ cells:
     grid: {keep_modes: [[left], [right]]}
     overrides: ["targets=[[{keep_modes}]]", training.steps=12000, "publish.name=push_t/dp-filtered-{keep_modes}",
                 *nopub]
+  # the `more tune` records behind the spec's settings and docs/method.md's tune tables (held-out editing data only)
+  - kind: tune
+    spec: specs/push_t.yaml
+    record: tune_push_t
+    candidates: ["edit.gamma=0.005,0.01,0.02", "edit.anchor=0,1,3"]
+  - kind: tune
+    spec: specs/push_t.yaml
+    record: tune_push_t_lr_ema
+    candidates: ["edit.lr=1e-4,3e-5", "edit.ema=null,0.999"]
+  - kind: tune
+    spec: specs/push_t.yaml
+    record: tune_push_t_interp
+    candidates: ["edit.interpolate=0.25,0.5,0.75,1.0"]
+    overrides: [runtime.threads=1]
+  - kind: tune
+    spec: specs/push_t.yaml
+    record: tune_push_t_interp_initial
+    candidates: ["edit.interpolate=0.25,0.5,0.75,1.0"]
+    score: initial
+    overrides: [runtime.threads=1]

@@ -15,7 +15,7 @@ from conftest import TINY_DP
 
 from more_framework.records import write_record
 from more_framework.spec.loader import SpecError, load_yaml_model
-from more_framework.sweep.plan import check_cells, expand, format_value, load_cell_spec, load_sweep
+from more_framework.sweep.plan import check_cells, expand, format_value, load_cell_spec, load_sweep, same_command
 from more_framework.sweep.schema import SweepFile
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,10 +67,32 @@ def test_a_grid_expands_into_named_cells_with_their_serial_commands():
     assert load_cell_spec(cells[1]).eval.training_seeds == [1, 2] and load_cell_spec(cells[1]).edit.tau == 0.2
 
 
+def test_a_tune_cell_is_the_serial_more_tune_and_matches_its_record():
+    """A tune cell's command is `more tune` with its --grid / --score / --seed (no name: a tune writes only its
+    record); the committed tune record made by that command counts as this cell's."""
+    from more_framework.records import load_record
+
+    (cell,) = expand(SweepFile.model_validate({"cells": [
+        {"kind": "tune", "spec": "specs/push_wall.yaml", "record": "tune_push_wall_gamma_initial",
+         "candidates": ["edit.gamma=0.002,0.005,0.01,0.02"], "score": "initial", "overrides": ["runtime.threads=1"]},
+    ]}))
+    assert cell.command == ("more tune specs/push_wall.yaml runtime.threads=1 --grid edit.gamma=0.002,0.005,0.01,0.02 "
+                            "--score initial --record tune_push_wall_gamma_initial")
+    assert same_command(load_record("tune_push_wall_gamma_initial")["command"], cell.command)
+    assert check_cells([cell]) == [] and cell.done  # its record exists: skipped
+    with pytest.raises(ValueError, match="candidates: a tune cell needs"):
+        SweepFile.model_validate({"cells": [{"kind": "tune", "spec": "s.yaml", "record": "r"}]})
+    with pytest.raises(ValueError, match="score: only for kind tune"):
+        SweepFile.model_validate({"cells": [{"kind": "apply", "spec": "s.yaml", "record": "r", "score": "initial"}]})
+    bad = expand(SweepFile.model_validate({"cells": [
+        {"kind": "tune", "spec": "specs/push_t.yaml", "record": "t", "candidates": ["classifier.lr=1e-3"]}]}))
+    assert any("only fields of the edit section" in p for p in check_cells(bad))
+
+
 @pytest.mark.parametrize("cell, expected", [
-    ({"kind": "aply"}, "cells.0.kind: Input should be 'apply', 'compare' or 'train' (got 'aply')"),
-    ({"recrd": "x"}, "cells.0.recrd: unknown key; allowed keys here: grid, kind, methods, options, overrides, publish, "
-                     "record, spec"),
+    ({"kind": "aply"}, "cells.0.kind: Input should be 'apply', 'compare', 'train' or 'tune' (got 'aply')"),
+    ({"recrd": "x"}, "cells.0.recrd: unknown key; allowed keys here: candidates, grid, kind, methods, options, "
+                     "overrides, publish, record, score, seeds, spec"),
     ({"methods": ["cpl"]}, "methods: only for kind compare (this cell is apply)"),
     ({"overrides": ["edit.gamma"]}, "cells.0.overrides: 'edit.gamma' is not of the form key.path=value"),
     ({"grid": {"edit.tau": [0.2, 0.7]}}, "a grid cell's record name needs a {AXIS} placeholder"),
@@ -159,7 +181,9 @@ def test_the_sweeps_of_the_results_scripts_run_the_commands_of_the_results_table
         cells.update({c.name: c for c in expanded})
         assert f"sweeps/{f.name}" in (ROOT / "scripts" / f"results_{f.stem}.sh").read_text()
     rows = _table_rows()
-    wanted = {n for r in rows for n in ([r.src] if isinstance(r.src, str) else r.src)}
+    from doc_tables.tune_notes import TUNE_RECORDS
+
+    wanted = {n for r in rows for n in ([r.src] if isinstance(r.src, str) else r.src)} | set(TUNE_RECORDS)
     assert set(cells) == wanted
     for r in rows:
         if not isinstance(r.src, str):
@@ -201,6 +225,8 @@ def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_fa
         # discovered only when the cell runs: the tiny zoo has no version 9
         {"kind": "apply", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_missing",
          "overrides": [*common, "policy.checkpoint=zoo:push_t/dp-base@9"]},
+        {"kind": "tune", "spec": str(ROOT / "specs/push_t.yaml"), "record": "tiny_tune",
+         "candidates": ["edit.gamma=0,0.5"], "overrides": [*common[:2], *TINY_EDIT, "targets=[[left]]"]},
         {"kind": "train", "spec": str(ROOT / "specs/train/push_t_dp_base.yaml"), "record": "tiny_train",
          "overrides": [f"zoo={ws / 'zoo'}", f"dataset={ws / 'demos'}", f"backbone.config={TINY_DP}",
                        "training.steps=10", "training.warmup_steps=2", "eval.seeds=1", "task.options.max_episode_steps=8",
@@ -210,7 +236,15 @@ def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_fa
     code, out = _cli("sweep", f, "--records", rec, "--logs", logs, "--retries", "1")
     assert code == 1, out
     assert "tiny_missing: failed after 1 attempt(s): SpecError" in out and "has no version 9" in out, out
-    assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json", "tiny_train.json"]
+    assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json", "tiny_train.json",
+                                                      "tiny_tune.json"]
+    tuned = json.loads((rec / "tiny_tune.json").read_text())
+    assert tuned["kind"] == "tune" and len(tuned["report"]["candidates"]) == 2 and "tune: edit.gamma=" in out
+    tcell = next(c for c in load_sweep(f) if c.name == "tiny_tune")
+    assert tuned["command"] == tcell.command
+    code, serial_out = _cli(*shlex.split(tcell.command)[1:-2])  # the serial command: the same choice and scores
+    assert code == 0, serial_out
+    assert f"CHOSEN={' '.join(tuned['report']['chosen']['overrides'])}" in serial_out
     assert json.loads((rec / "tiny_train.json").read_text())["report"]["training"]["steps"] == 10
     assert "tiny_g1.0" in out and "ok" in out and (logs / "tiny_g1.0.log").read_text()
 

@@ -40,6 +40,12 @@ def run_cell_here(cell: Cell) -> dict:
         report = compare_methods(load_cell_spec(cell, run_overrides(cell)), [m.strip() for m in methods],
                                  source=cell.spec, method_options=parse_method_options(cell.options),
                                  publish=cell.publish).to_dict()
+    elif cell.kind == "tune":
+        from ..resolve import find_path
+        from ..tune.run import parse_grid, run_tune
+
+        report = run_tune(find_path(cell.spec), list(cell.overrides), parse_grid(cell.candidates),
+                          seeds=cell.seeds or None, score=cell.score or "windows")
     else:
         from ..training.run import run_training
 

@@ -19,12 +19,16 @@ class Cell:
     """One run of a sweep: the serial command's arguments, and what the checks found out about it."""
 
     name: str  # the record name
-    kind: str  # apply | compare | train
+    kind: str  # apply | compare | train | tune
     spec: str  # the spec path as written in the sweep file
     overrides: list[str]
     methods: list[str] | None = None
     options: list[str] = field(default_factory=list)
     publish: bool = False
+    #: tune only: the --grid values, --score and --seed
+    candidates: list[str] = field(default_factory=list)
+    score: str | None = None
+    seeds: list[int] = field(default_factory=list)
     #: set by :func:`check_cells`: the directories the run writes, and the dataset it generates if missing
     outputs: list[Path] = field(default_factory=list)
     generates: Path | None = None
@@ -43,11 +47,18 @@ class Cell:
             for o in self.options:
                 words += ["-o", o]
             words += ["--publish"] if self.publish else []
+        if self.kind == "tune":
+            for g in self.candidates:
+                words += ["--grid", g]
+            words += ["--score", self.score] if self.score else []
+            for s in self.seeds:
+                words += ["--seed", str(s)]
         return shlex.join([*words, "--record", self.name])
 
     def to_dict(self) -> dict:
         return {"name": self.name, "kind": self.kind, "spec": self.spec, "overrides": list(self.overrides),
-                "methods": self.methods, "options": list(self.options), "publish": self.publish}
+                "methods": self.methods, "options": list(self.options), "publish": self.publish,
+                "candidates": list(self.candidates), "score": self.score, "seeds": list(self.seeds)}
 
 
 def format_value(v: Any) -> str:
@@ -78,7 +89,8 @@ def _fill(template: str, point: dict[str, Any]) -> str:
 
 def expand(sweep: SweepFile) -> list[Cell]:
     """One :class:`Cell` per cell and grid point, in the file's order. Overrides: ``name=RECORD`` first (unless
-    the cell sets ``name``), then the cell's own, then the grid point's ``FIELD=VALUE``."""
+    the cell sets ``name``, or is a tune, which writes no output directory), then the cell's own, then the grid
+    point's ``FIELD=VALUE``."""
     cells = []
     for c in sweep.cells:
         for point in c.grid_points():
@@ -90,9 +102,10 @@ def _cell(c: SweepCell, point: dict[str, Any]) -> Cell:
     name = _fill(c.record, point)
     own = [_fill(o, point) for o in c.overrides]
     keys = {o.partition("=")[0].strip() for o in own} | set(point)
-    overrides = ([] if "name" in keys else [f"name={name}"]) + own + [f"{k}={format_value(v)}" for k, v in
-                                                                      point.items()]
-    return Cell(name, c.kind, c.spec, overrides, c.methods, list(c.options), c.publish)
+    named = "name" in keys or c.kind == "tune"
+    overrides = ([] if named else [f"name={name}"]) + own + [f"{k}={format_value(v)}" for k, v in point.items()]
+    return Cell(name, c.kind, c.spec, overrides, c.methods, list(c.options), c.publish,
+                [_fill(g, point) for g in c.candidates], c.score, list(c.seeds))
 
 
 def load_sweep(path: str | Path) -> list[Cell]:
@@ -202,6 +215,11 @@ def _check_spec(c: Cell) -> None:
 
     if c.kind == "compare":
         create_methods(spec, c.methods or DEFAULT_METHODS.split(","), c.spec, parse_method_options(c.options))
+    if c.kind == "tune":  # writes nothing but its record; its candidates are checked as `more tune` checks them
+        from ..tune.run import candidate_specs, parse_grid
+
+        candidate_specs(find_path(c.spec), c.overrides, parse_grid(c.candidates, f"{c.name}: candidates"))
+        return
     out = output_path(spec).resolve()
     c.outputs = [out]
     if not c.done:
@@ -214,7 +232,7 @@ def _check_spec(c: Cell) -> None:
 
 def run_overrides(c: Cell) -> list[str]:
     """What a cell runs with beyond its own overrides: overwrite=true when it is a re-run (:attr:`Cell.rerun`)."""
-    return ["overwrite=true"] if c.rerun and c.kind != "train" else []
+    return ["overwrite=true"] if c.rerun and c.kind in ("apply", "compare") else []
 
 
 def unfinished_attempt(out: Path) -> bool:

@@ -1,5 +1,5 @@
-"""The sweep file: a list of cells, each one serial command (``more apply``, ``more compare`` or ``more train``)
-with its overrides and record name, optionally expanded over a ``grid`` of spec fields."""
+"""The sweep file: a list of cells, each one serial command (``more apply``, ``more compare``, ``more train`` or
+``more tune``) with its overrides and record name, optionally expanded over a ``grid`` of spec fields."""
 
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ class _Strict(BaseModel):
 class SweepCell(_Strict):
     """One serial command, or (with ``grid``) one per point of the grid."""
 
-    kind: Literal["apply", "compare", "train"] = Field(description="the `more` command this cell runs")
-    spec: str = Field(min_length=1, description="the edit spec (apply, compare) or training spec (train)")
+    kind: Literal["apply", "compare", "train", "tune"] = Field(description="the `more` command this cell runs")
+    spec: str = Field(min_length=1, description="the edit spec (apply, compare, tune) or training spec (train)")
     record: str = Field(min_length=1, description="record name, results/records/NAME.json; may use {AXIS} of "
                         "the grid, e.g. push_t_tau{edit.tau}")
     overrides: list[str] = Field(default_factory=list, description="key.path=value overrides, as on the command "
@@ -31,6 +31,10 @@ class SweepCell(_Strict):
     methods: list[str] | None = Field(default=None, description="compare only: the methods (--methods)")
     options: list[str] = Field(default_factory=list, description="compare only: METHOD.KEY=VALUE (-o)")
     publish: bool = Field(default=False, description="compare only: --publish")
+    candidates: list[str] = Field(default_factory=list, description="tune only: the candidates, "
+                                  "edit.FIELD=V1,V2,... (each a --grid; every combination is one)")
+    score: Literal["windows", "initial"] | None = Field(default=None, description="tune only: --score")
+    seeds: list[int] = Field(default_factory=list, description="tune only: the training seeds to tune on (--seed)")
 
     @field_validator("overrides")
     @classmethod
@@ -60,10 +64,12 @@ class SweepCell(_Strict):
 
     @model_validator(mode="after")
     def _compare_fields_only_for_compare(self):
-        if self.kind != "compare":
-            given = [k for k in ("methods", "options", "publish") if k in self.model_fields_set]
-            if given:
-                raise ValueError(f"{', '.join(given)}: only for kind compare (this cell is {self.kind})")
+        for kind, fields in (("compare", ("methods", "options", "publish")), ("tune", ("candidates", "score", "seeds"))):
+            given = [k for k in fields if k in self.model_fields_set]
+            if self.kind != kind and given:
+                raise ValueError(f"{', '.join(given)}: only for kind {kind} (this cell is {self.kind})")
+        if self.kind == "tune" and not self.candidates:
+            raise ValueError("candidates: a tune cell needs at least one edit.FIELD=V1,V2,... (its --grid)")
         unknown = [p for p in PLACEHOLDER.findall(self.record) if p not in self.grid]
         if unknown:
             raise ValueError(f"record {self.record!r}: {{{unknown[0]}}} is not a grid axis (axes: "

@@ -46,6 +46,10 @@ def rows(o: Outcome) -> list[tuple[str, ...]]:
             for label, v in row.per_target.items():
                 b = base.per_target.get(label) if base else None
                 lines.append((label, row.method, *(_sr_tcr(b) if b else ("-", "-")), *_sr_tcr(v), str(v.n)))
+    elif o.cell.kind == "tune":
+        chosen = " ".join((rep.get("chosen") or {}).get("overrides") or []) or "-"
+        lines.append(("-", f"tune: {chosen}", "-", "-", "-", "-", str(len(rep.get("candidates") or []))
+                      + " candidates"))
     else:
         for label, m in (rep.get("metrics") or {}).get("targets", {}).items():
             lines.append((label, "train", "-", "-", *_sr_tcr(m), str(m.get("n", "-"))))

@@ -83,7 +83,8 @@ _PAPER_TAU = {0.2: "80.3", 0.5: "80.7", 0.7: "80.7", 1.0: "72.7"}
 TAU_ROWS = [Row(f"tau = {t}", "push_t_demos", "edited", _PT, f"{_PAPER_TAU[t]} / - | - / -")
             if t == 0.5 else
             Row(f"tau = {t}", f"push_t_tau{t}", "edited",
-                f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS} {NOPUB}", f"{_PAPER_TAU[t]} / - | - / -")
+                f"more apply specs/push_t.yaml name=push_t_tau{t} edit.tau={t} {G5} {SEEDS} {NOPUB} runtime.threads=1",
+                f"{_PAPER_TAU[t]} / - | - / -")
             for t in (0.2, 0.5, 0.7, 1.0)]
 GAMMA_ROWS = [
     Row("gamma = 0.005 (the paper's)", "push_t_demos", "edited", _PT),
