@@ -9,7 +9,8 @@ cells:
   - kind: apply
     spec: specs/push_t.yaml
     record: push_t_demos
-    overrides: [&g5 edit.gamma=0.005, &seeds "eval.training_seeds=[0,1,2]", &nopub publish.enabled=false]
+    overrides: [&g5 edit.gamma=0.005, &seeds "eval.training_seeds=[0,1,2]", &nopub publish.enabled=false,
+                runtime.threads=1]
   - kind: apply
     spec: specs/push_t_rollouts.yaml
     record: push_t_rollouts3
@@ -90,7 +91,7 @@ cells:
   - kind: apply
     spec: specs/push_t.yaml
     record: push_t_interp0.5_fresh200
-    overrides: [edit.interpolate=0.5, *seeds, *w200, eval.robustness.seed_start=600000, *nopub]
+    overrides: [edit.interpolate=0.5, *seeds, *w200, eval.robustness.seed_start=600000, *nopub, *t1]
   # the factor chosen per edit by the held-out editing loss (the criterion that keeps the step), grid fixed before
   - kind: apply
     spec: specs/push_t.yaml

@@ -40,7 +40,7 @@ def _filtered(task: str, modes: tuple[str, ...], steps: int, extra: str, paper: 
 
 
 # ------------------------------------------------------------------------------------------------------ Push-T
-_PT = f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS} {NOPUB}"
+_PT = f"more apply specs/push_t.yaml name=push_t_demos {G5} {SEEDS} {NOPUB} runtime.threads=1"
 _PT_MORE = "98.3 / 100.0 | 98.7 / 100.0"
 _PT_CPL = "90.3 / 96.0 | 94.0 / 100.0"
 PUSH_T_ROWS = [
@@ -97,7 +97,7 @@ GAMMA_ROWS = [
 _W200 = "eval.robustness.seeds=200"
 _PT_W200 = f"more apply specs/push_t.yaml name=push_t_wide200 {SEEDS} {_W200} {NOPUB} runtime.threads=1"
 _PT_FRESH = (f"more apply specs/push_t.yaml name=push_t_interp0.5_fresh200 edit.interpolate=0.5 {SEEDS} {_W200} "
-             f"eval.robustness.seed_start=600000 {NOPUB}")
+             f"eval.robustness.seed_start=600000 {NOPUB} runtime.threads=1")
 WIDE200_ROWS = [
     Row("Original policy", "push_t_wide200", "base", _PT_W200),
     Row("MoRE (the spec: gamma 0.02)", "push_t_wide200", "edited", _PT_W200),
