@@ -87,6 +87,14 @@ def test_a_tune_cell_is_the_serial_more_tune_and_matches_its_record():
     bad = expand(SweepFile.model_validate({"cells": [
         {"kind": "tune", "spec": "specs/push_t.yaml", "record": "t", "candidates": ["classifier.lr=1e-3"]}]}))
     assert any("only fields of the edit section" in p for p in check_cells(bad))
+    # the merged table's line for a tune: its choice and how many candidates it scored
+    from more_framework.sweep.ray_runner import Outcome
+    from more_framework.sweep.table import rows
+
+    rep = load_record("tune_push_wall_gamma_initial")["report"]
+    (line,) = rows(Outcome(cell, "skipped", report=rep, wall_s=60.0))
+    assert line[0] == "tune_push_wall_gamma_initial" and line[2] == "tune: edit.gamma=0.01"
+    assert line[7] == "4 candidates" and line[8] == "skipped"
 
 
 @pytest.mark.parametrize("cell, expected", [
@@ -239,7 +247,7 @@ def test_a_tiny_sweep_on_two_workers_records_the_serial_numbers_and_reports_a_fa
     assert sorted(p.name for p in rec.iterdir()) == ["tiny_g0.5.json", "tiny_g1.0.json", "tiny_train.json",
                                                       "tiny_tune.json"]
     tuned = json.loads((rec / "tiny_tune.json").read_text())
-    assert tuned["kind"] == "tune" and len(tuned["report"]["candidates"]) == 2 and "tune: edit.gamma=" in out
+    assert tuned["kind"] == "tune" and len(tuned["report"]["candidates"]) == 2 and "tiny_tune" in out
     tcell = next(c for c in load_sweep(f) if c.name == "tiny_tune")
     assert tuned["command"] == tcell.command
     code, serial_out = _cli(*shlex.split(tcell.command)[1:-2])  # the serial command: the same choice and scores
