@@ -53,26 +53,21 @@ def command_of(rec: dict) -> str:
 def base_now(rep: dict) -> tuple[str, str] | None:
     """``(spec, checkpoint)`` when the spec an apply/compare/tune record ran now names another base checkpoint than the
     one the run loaded (``policy.checkpoint``, overrides in the command included); else ``None``."""
-    import shlex
-
     from omegaconf import OmegaConf
 
-    words = shlex.split(rep.get("_command") or "")
-    if len(words) < 3 or words[0] != "more" or words[1] not in ("apply", "compare", "tune"):
-        return None
+    cmd = command_words(rep.get("_command") or "")
     base = rep.get("base")
     then = base.get("checkpoint") if isinstance(base, dict) else base if isinstance(base, str) else None
-    spec = ROOT / words[2]
-    if then is None or not spec.is_file():
+    if cmd is None or then is None or not (ROOT / cmd[0]).is_file():
         return None
-    cfg = OmegaConf.load(spec)
+    cfg = OmegaConf.load(ROOT / cmd[0])
     # only what names the base; a record that joined its words with spaces may have split others (a flow mapping)
-    overrides = [w for w in words[3:] if w.startswith(("policy.checkpoint=", "policy="))]
+    overrides = [w for w in cmd[1] if w.startswith(("policy.checkpoint=", "policy="))]
     if overrides:
         cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
     now = OmegaConf.select(cfg, "policy.checkpoint")
     now = str(now).removeprefix("zoo:") if now is not None else None
-    return (words[2], now) if now is not None and now != then else None
+    return (cmd[0], now) if now is not None and now != then else None
 
 
 #: spec fields that say where and under which name a run writes, not what it computes
