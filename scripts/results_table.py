@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pi05_memory
 from doc_blocks import replace_in_text
-from doc_tables import evaluation, gait, method, readme_zoo, reliability, results_rows
+from doc_tables import evaluation, gait, inline, method, readme_zoo, reliability, results_rows
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,6 +54,11 @@ def rendered() -> dict[Path, str]:
             begin, end = f"<!-- generated:{marker}:begin -->", f"<!-- generated:{marker}:end -->"
             text = replace_in_text(text, begin, end, f"{begin}\n\n{content}\n\n{end}", heading)
         out[doc] = text
+    # numbers quoted in prose (doc_tables.inline), in any document
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        text = out.get(doc, doc.read_text())
+        if inline.MARK.search(text):
+            out[doc] = inline.fill(text)
     out.update(bench_render.rendered())
     return out
 

@@ -301,3 +301,34 @@ def test_every_rate_of_the_markdown_report_carries_its_interval():
     assert _seed_sr(Rates(n=50, sr=92.0, tcr=100.0)) == "92"  # no counts kept (an old report): the point alone
     with_ci = Rates(n=50, completed=50, completed_in_target=46, sr=92.0, tcr=100.0, sr_ci95=[lo, hi])
     assert _ci(with_ci, "sr") == f"92.0 [{lo:.1f}, {hi:.1f}]"
+
+
+def test_numbers_quoted_in_prose_are_rewritten_from_their_records(monkeypatch):
+    """A number marked in a sentence (doc_tables.inline) is whatever its record gives, however it was typed; a
+    marker that names a missing record, an unknown role or an unknown metric is an error, not a silent blank."""
+    from doc_tables import inline
+
+    rep = {"targets": [{"label": "left", "base": pooled_rates(20, 45, 50), "edited": pooled_rates(48, 49, 50),
+                        "base_robust": pooled_rates(10, 40, 50), "edited_robust": pooled_rates(35, 36, 50)},
+                       {"label": "right", "base": pooled_rates(25, 45, 50), "edited": pooled_rates(46, 47, 50),
+                        "base_robust": pooled_rates(12, 40, 50), "edited_robust": pooled_rates(37, 38, 50)}],
+           "code": _report()["code"], "timing": {"total_s": 300}}
+    monkeypatch.setattr(results_rows, "report", lambda name: copy.deepcopy(rep) if name == "rec" else None)
+    monkeypatch.setattr(inline, "report", lambda name: copy.deepcopy(rep) if name == "rec" else None)
+    text = ("SR <!-- n rec edited sr -->12.0<!-- /n --> (<!-- n rec edited sr_ci -->x<!-- /n -->), wider TCR "
+            "<!-- n rec edited wide_tcr -->1<!-- /n --> against <!-- n rec base wide_tcr -->2<!-- /n --> "
+            "(<!-- n rec edited wide_tcr_vs_base -->0<!-- /n -->), <!-- n rec base completed -->0<!-- /n --> of "
+            "<!-- n rec base n -->0<!-- /n -->.")
+    out = inline.fill(text)
+    lo, hi = wilson_interval(94, 100)
+    assert out == ("SR <!-- n rec edited sr -->94.0<!-- /n --> (<!-- n rec edited sr_ci -->94.0 "
+                   f"({lo:.1f}-{hi:.1f})<!-- /n -->), wider TCR <!-- n rec edited wide_tcr -->74.0<!-- /n --> "
+                   "against <!-- n rec base wide_tcr -->80.0<!-- /n --> (<!-- n rec edited wide_tcr_vs_base -->-6.0"
+                   "<!-- /n -->), <!-- n rec base completed -->45<!-- /n --> of <!-- n rec base n -->50<!-- /n -->.")
+    assert inline.fill(out) == out
+    for bad, msg in (("<!-- n gone edited sr -->1<!-- /n -->", "missing"),
+                     ("<!-- n rec teacher sr -->1<!-- /n -->", "role"),
+                     ("<!-- n rec edited speed -->1<!-- /n -->", "unknown metric"),
+                     ("<!-- n rec edited completed -->1<!-- /n -->", "differs between targets")):
+        with pytest.raises(inline.InlineError, match=msg):
+            inline.fill(bad)
