@@ -208,9 +208,15 @@ def test_records_are_never_overwritten_unless_asked(tmp_path):
 
 
 def test_committed_records_are_small_and_carry_their_start_commit():
+    """Records stay small: no per-step data beyond the edit's held-out checks, one line of compact JSON each. The
+    bulk of a 3-seed record is its per-seed edit histories and per-episode offline scores (30-40 KB) and the
+    per-file code fingerprint (about 10 KB), which is what lets a table mark a row whose code changed: the cap
+    is per record, and the total is bounded for the repository's sake (a table's worth of 3-seed records is
+    about 1 MB)."""
     records = sorted((ROOT / "results" / "records").glob("*.json"))
-    assert sum(p.stat().st_size for p in records) < 2_000_000
+    assert sum(p.stat().st_size for p in records) < 4_000_000
     for p in records:
+        assert p.stat().st_size < 200_000, f"{p.name} is {p.stat().st_size} bytes; records carry no bulk data"
         assert p.read_text().count("\n") == 1, f"{p.name} is not written compactly (records.dump_record)"
         rec = load_record(p.stem, root=p.parent)
         code = rec["report"].get("code") or {}
