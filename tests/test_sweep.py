@@ -98,9 +98,14 @@ def test_a_tune_cell_is_the_serial_more_tune_and_matches_its_record():
 
 
 @pytest.mark.parametrize("cell, expected", [
-    ({"kind": "aply"}, "cells.0.kind: Input should be 'apply', 'compare', 'train' or 'tune' (got 'aply')"),
+    ({"kind": "aply"}, "cells.0.kind: Input should be 'apply', 'compare', 'train', 'tune' or 'zoo_evaluate' "
+                       "(got 'aply')"),
     ({"recrd": "x"}, "cells.0.recrd: unknown key; allowed keys here: candidates, grid, kind, methods, options, "
-                     "overrides, publish, record, score, seeds, spec"),
+                     "overrides, publish, record, ref, score, seeds, spec, split"),
+    ({"ref": "push_t/dp-base@2"}, "ref: only for kind zoo_evaluate (this cell is apply)"),
+    ({"kind": "zoo_evaluate", "ref": "push_t/dp-base@2"}, "spec: not for kind zoo_evaluate"),
+    ({"kind": "zoo_evaluate", "spec": None}, "ref: a zoo_evaluate cell needs the entry"),
+    ({"spec": None}, "spec: a apply cell needs its spec"),
     ({"methods": ["cpl"]}, "methods: only for kind compare (this cell is apply)"),
     ({"overrides": ["edit.gamma"]}, "cells.0.overrides: 'edit.gamma' is not of the form key.path=value"),
     ({"grid": {"edit.tau": [0.2, 0.7]}}, "a grid cell's record name needs a {AXIS} placeholder"),
@@ -181,7 +186,7 @@ def test_the_sweeps_of_the_results_scripts_run_the_commands_of_the_results_table
     make every record the results tables of docs/results.md read, each with the spec, methods and options of the
     command the table gives for it."""
     monkeypatch.chdir(tmp_path)
-    files = sorted((ROOT / "sweeps").glob("*.yaml"))
+    files = sorted(f for f in (ROOT / "sweeps").glob("*.yaml") if f.stem != "small")
     cells = {}
     for f in files:
         expanded = load_sweep(f)
@@ -200,6 +205,60 @@ def test_the_sweeps_of_the_results_scripts_run_the_commands_of_the_results_table
         kind, spec, overrides, methods, options = _serial_args(r.cmd)
         assert (c.kind, c.spec, c.methods or [], c.options) == (kind, spec, methods, options), r.src
         assert load_cell_spec(c) == load_yaml_model(ROOT / spec, type(load_cell_spec(c)), overrides), r.src
+
+
+def test_the_small_sweep_evaluates_every_shipped_entry_and_its_records_are_its_cells(monkeypatch, tmp_path):
+    """sweeps/small.yaml (scripts/results_small.sh) holds the README's edit and one `more zoo evaluate` cell per
+    evaluation the zoo table shows; against the committed records every cell is done (its record was made by the
+    cell's serial command), and from an empty records folder every zoo cell is refused before any work, because
+    its entry already holds that evaluation and one is never replaced."""
+    from more_framework.sweep.plan import zoo_store
+
+    monkeypatch.chdir(ROOT)
+    cells = load_sweep(ROOT / "sweeps" / "small.yaml")
+    assert "sweeps/small.yaml" in (ROOT / "scripts" / "results_small.sh").read_text()
+    store = zoo_store()
+    shown = {(e.ref, x["id"]) for e in store.list() for x in store.evaluations(e)}
+    evals = {(store.resolve(c.ref).ref, f"{c.split or 'eval'}-n50-from100000-sample0") for c in cells
+             if c.kind == "zoo_evaluate"}
+    assert evals == shown
+    assert check_cells(cells, records=ROOT / "results" / "records") == []
+    assert all(c.done for c in cells)
+    zoo_cells = [c for c in load_sweep(ROOT / "sweeps" / "small.yaml") if c.kind == "zoo_evaluate"]
+    problems = check_cells(zoo_cells, records=tmp_path / "rec")
+    assert len(problems) == len(zoo_cells) and all("never replaced" in p for p in problems)
+    c = zoo_cells[-1]
+    assert c.command == f"more zoo evaluate {c.ref} --split eval_wide --record {c.name}"
+    assert same_command(f"more zoo evaluate {c.ref} --zoo {ROOT / 'zoo'} --split eval_wide --record {c.name}",
+                        c.command, ROOT / "zoo")
+    assert not same_command(f"more zoo evaluate {c.ref} --zoo /elsewhere --split eval_wide --record {c.name}",
+                            c.command, ROOT / "zoo")
+
+
+def test_a_zoo_evaluate_cell_runs_the_serial_evaluation(tmp_path, monkeypatch):
+    """A zoo_evaluate cell runs `more zoo evaluate`'s own code: the evaluation is added beside the entry, and the
+    report equals the one of evaluate_entry on a copy of the same entry, with the modules the cell used."""
+    import shutil
+
+    from more_framework.eval.zoo_evaluate import evaluate_entry
+    from more_framework.sweep.cell import run_cell_here
+    from more_framework.zoo.store import ZooStore
+
+    for name in ("a", "b"):
+        shutil.copytree(ROOT / "zoo" / "push_t" / "dp-base" / "v2", tmp_path / name / "push_t" / "dp-base" / "v2",
+                        ignore=shutil.ignore_patterns("evaluations"))
+    monkeypatch.setenv("MORE_ZOO", str(tmp_path / "a"))
+    [cell] = expand(SweepFile.model_validate({"cells": [{"kind": "zoo_evaluate", "ref": "push_t/dp-base@2",
+                                                          "record": "z"}]}))
+    assert check_cells([cell], records=tmp_path / "rec") == []
+    import more_framework.eval.zoo_evaluate as ze
+
+    monkeypatch.setattr(ze, "evaluate_entry", lambda store, ref, **kw: evaluate_entry(store, ref, seeds=2, **kw))
+    rep = run_cell_here(cell)
+    again = evaluate_entry(ZooStore(tmp_path / "b"), "push_t/dp-base@2", seeds=2)
+    assert rep["targets"] == again["targets"] and rep["n"] == 2 and "modules_used" in rep
+    assert [e["id"] for e in ZooStore(tmp_path / "a").evaluations(ZooStore(tmp_path / "a").resolve("push_t/dp-base@2"))] \
+        == ["eval-n2-from100000-sample0"]
 
 
 # --------------------------------------------------------------------------------------- a tiny sweep on Ray

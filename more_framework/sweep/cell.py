@@ -1,6 +1,7 @@
 """One sweep cell, run in this process through exactly the code path of its serial command: the spec loaded with
-the cell's overrides, then ``run_spec`` (`more apply`), ``compare_methods`` (`more compare`) or ``run_training``
-(`more train`). Returns the report the serial command would record, with the modules this process used."""
+the cell's overrides, then ``run_spec`` (`more apply`), ``compare_methods`` (`more compare`), ``run_training``
+(`more train`), ``run_tune`` (`more tune`) or ``evaluate_entry`` (`more zoo evaluate`). Returns the report the
+serial command would record, with the modules this process used."""
 
 from __future__ import annotations
 
@@ -40,6 +41,11 @@ def run_cell_here(cell: Cell) -> dict:
         report = compare_methods(load_cell_spec(cell, run_overrides(cell)), [m.strip() for m in methods],
                                  source=cell.spec, method_options=parse_method_options(cell.options),
                                  publish=cell.publish).to_dict()
+    elif cell.kind == "zoo_evaluate":
+        from ..eval.zoo_evaluate import evaluate_entry
+        from .plan import zoo_store
+
+        report = evaluate_entry(zoo_store(), cell.ref, split=cell.split or "eval")
     elif cell.kind == "tune":
         from ..resolve import find_path
         from ..tune.run import parse_grid, run_tune

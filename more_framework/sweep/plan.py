@@ -11,6 +11,7 @@ from typing import Any
 
 from ..records import RecordError, check_writable, is_more_program, load_record, record_path
 from ..spec.loader import SpecError, load_yaml_model
+from ..zoo.store import ZooError
 from .schema import PLACEHOLDER, SweepCell, SweepFile
 
 
@@ -19,8 +20,8 @@ class Cell:
     """One run of a sweep: the serial command's arguments, and what the checks found out about it."""
 
     name: str  # the record name
-    kind: str  # apply | compare | train | tune
-    spec: str  # the spec path as written in the sweep file
+    kind: str  # apply | compare | train | tune | zoo_evaluate
+    spec: str | None  # the spec path as written in the sweep file (None: zoo_evaluate)
     overrides: list[str]
     methods: list[str] | None = None
     options: list[str] = field(default_factory=list)
@@ -29,6 +30,9 @@ class Cell:
     candidates: list[str] = field(default_factory=list)
     score: str | None = None
     seeds: list[int] = field(default_factory=list)
+    #: zoo_evaluate only: the entry and the split
+    ref: str | None = None
+    split: str | None = None
     #: set by :func:`check_cells`: the directories the run writes, and the dataset it generates if missing
     outputs: list[Path] = field(default_factory=list)
     generates: Path | None = None
@@ -41,6 +45,9 @@ class Cell:
     @property
     def command(self) -> str:
         """The serial command that does what this cell does (``more apply SPEC OVERRIDES --record NAME``)."""
+        if self.kind == "zoo_evaluate":
+            words = ["more", "zoo", "evaluate", self.ref] + (["--split", self.split] if self.split else [])
+            return shlex.join([*words, "--record", self.name])
         words = ["more", self.kind, self.spec, *self.overrides]
         if self.kind == "compare":
             words += ["--methods", ",".join(self.methods)] if self.methods else []
@@ -58,7 +65,8 @@ class Cell:
     def to_dict(self) -> dict:
         return {"name": self.name, "kind": self.kind, "spec": self.spec, "overrides": list(self.overrides),
                 "methods": self.methods, "options": list(self.options), "publish": self.publish,
-                "candidates": list(self.candidates), "score": self.score, "seeds": list(self.seeds)}
+                "candidates": list(self.candidates), "score": self.score, "seeds": list(self.seeds),
+                "ref": self.ref, "split": self.split}
 
 
 def format_value(v: Any) -> str:
@@ -102,10 +110,10 @@ def _cell(c: SweepCell, point: dict[str, Any]) -> Cell:
     name = _fill(c.record, point)
     own = [_fill(o, point) for o in c.overrides]
     keys = {o.partition("=")[0].strip() for o in own} | set(point)
-    named = "name" in keys or c.kind == "tune"
+    named = "name" in keys or c.kind in ("tune", "zoo_evaluate")
     overrides = ([] if named else [f"name={name}"]) + own + [f"{k}={format_value(v)}" for k, v in point.items()]
     return Cell(name, c.kind, c.spec, overrides, c.methods, list(c.options), c.publish,
-                [_fill(g, point) for g in c.candidates], c.score, list(c.seeds))
+                [_fill(g, point) for g in c.candidates], c.score, list(c.seeds), c.ref, c.split)
 
 
 def load_sweep(path: str | Path) -> list[Cell]:
@@ -157,7 +165,7 @@ def check_cells(cells: list[Cell], records: str | Path | None = None, overwrite:
             _check_record(c, records, overwrite)
             c.rerun = c.rerun or (overwrite_outputs and c.kind != "train")
             _check_spec(c)
-        except (SpecError, RecordError, ValueError, FileNotFoundError) as e:
+        except (SpecError, RecordError, ZooError, ValueError, FileNotFoundError) as e:
             problems.append(f"{c.name}: {e}")
             continue
         for out in c.outputs:
@@ -172,7 +180,8 @@ def _check_record(c: Cell, records, overwrite: bool) -> None:
     record_path(c.name, records)  # a bad name
     rec = None if overwrite else load_record(c.name, records)
     if rec is not None:
-        if not same_command(rec.get("command") or "", c.command):
+        zoo = zoo_store().root if c.kind == "zoo_evaluate" else None
+        if not same_command(rec.get("command") or "", c.command, zoo):
             raise RecordError(f"record {c.name!r} exists ({record_path(c.name, records)}) and was made by "
                               f"another command ({rec.get('command')!r}); choose another record name or pass "
                               "--overwrite-record")
@@ -185,10 +194,11 @@ def _check_record(c: Cell, records, overwrite: bool) -> None:
 _NOT_WORK = ("--overwrite-record", "--overwrite")
 
 
-def same_command(recorded: str, command: str) -> bool:
+def same_command(recorded: str, command: str, zoo: Path | None = None) -> bool:
     """Whether a record's command is this command: the same command and spec, and the same other words in any
     order (as the shell splits them, whatever the quoting: a record written from the shell joins its words with
-    spaces), less the overwrite flags."""
+    spaces), less the overwrite flags and ``name=`` (which names the output folder only, as the results tables'
+    spec check treats it); ``--zoo PATH`` counts as absent where PATH is ``zoo``, the zoo used without it."""
     def words(s: str) -> tuple:
         try:
             w = shlex.split(s)
@@ -197,7 +207,11 @@ def same_command(recorded: str, command: str) -> bool:
         if w and is_more_program(w[0]):  # the entry point, or `python -m more_framework.cli` (older records)
             w[0] = "more"
         w = shlex.split(" ".join(x for x in w if x not in _NOT_WORK))
-        return tuple(w[:3]), sorted(w[3:])
+        if zoo is not None and "--zoo" in w[:-1]:
+            i = w.index("--zoo")
+            if Path(w[i + 1]).resolve() == Path(zoo).resolve():
+                w = w[:i] + w[i + 2:]
+        return tuple(w[:3]), sorted(x for x in w[3:] if not x.startswith("name="))
 
     return words(recorded) == words(command)
 
@@ -205,6 +219,9 @@ def same_command(recorded: str, command: str) -> bool:
 def _check_spec(c: Cell) -> None:
     from ..resolve import find_path, output_path
 
+    if c.kind == "zoo_evaluate":  # as `more zoo evaluate` checks it: the entry verifies, the evaluation is new
+        check_zoo_evaluation(c)
+        return
     spec = load_cell_spec(c)
     if c.kind == "train":
         c.outputs = [(find_path(".") / d.format(name=spec.name)).resolve() for d in (spec.output_dir,
@@ -228,6 +245,31 @@ def _check_spec(c: Cell) -> None:
     data = spec.data
     if data.source == "demos" and data.generate is not None and not find_path(data.dataset).is_dir():
         c.generates = find_path(data.dataset).resolve()
+
+
+def zoo_store():
+    """The zoo `more zoo evaluate` uses without --zoo: $MORE_ZOO, else ./zoo."""
+    import os
+
+    from ..resolve import find_path
+    from ..zoo.store import ZooStore
+
+    return ZooStore(find_path(os.environ.get("MORE_ZOO", "zoo")))
+
+
+def check_zoo_evaluation(c: Cell) -> None:
+    """The cell's entry resolves and verifies, and has no evaluation of this id yet (one is never replaced)."""
+    import inspect
+
+    from ..eval.zoo_evaluate import evaluate_entry, evaluation_id
+    from ..zoo.store import ZooError
+
+    store = zoo_store()
+    entry = store.resolve(c.ref, verify=True)
+    d = {k: p.default for k, p in inspect.signature(evaluate_entry).parameters.items()}  # the cell's settings
+    eval_id = evaluation_id(c.split or d["split"], d["seeds"], d["seed_start"], d["sample_seed"])
+    if not c.done and any(e["id"] == eval_id for e in store.evaluations(entry)):
+        raise ZooError(f"{entry.ref} already has the evaluation {eval_id!r}; evaluations are never replaced")
 
 
 def run_overrides(c: Cell) -> list[str]:

@@ -1,5 +1,6 @@
-"""The sweep file: a list of cells, each one serial command (``more apply``, ``more compare``, ``more train`` or
-``more tune``) with its overrides and record name, optionally expanded over a ``grid`` of spec fields."""
+"""The sweep file: a list of cells, each one serial command (``more apply``, ``more compare``, ``more train``,
+``more tune`` or ``more zoo evaluate``) with its overrides and record name, optionally expanded over a ``grid`` of
+spec fields."""
 
 from __future__ import annotations
 
@@ -20,8 +21,10 @@ class _Strict(BaseModel):
 class SweepCell(_Strict):
     """One serial command, or (with ``grid``) one per point of the grid."""
 
-    kind: Literal["apply", "compare", "train", "tune"] = Field(description="the `more` command this cell runs")
-    spec: str = Field(min_length=1, description="the edit spec (apply, compare, tune) or training spec (train)")
+    kind: Literal["apply", "compare", "train", "tune", "zoo_evaluate"] = Field(
+        description="the `more` command this cell runs (zoo_evaluate: `more zoo evaluate`)")
+    spec: str | None = Field(default=None, min_length=1, description="the edit spec (apply, compare, tune) or "
+                             "training spec (train); not for zoo_evaluate")
     record: str = Field(min_length=1, description="record name, results/records/NAME.json; may use {AXIS} of "
                         "the grid, e.g. push_t_tau{edit.tau}")
     overrides: list[str] = Field(default_factory=list, description="key.path=value overrides, as on the command "
@@ -35,6 +38,9 @@ class SweepCell(_Strict):
                                   "edit.FIELD=V1,V2,... (each a --grid; every combination is one)")
     score: Literal["windows", "initial"] | None = Field(default=None, description="tune only: --score")
     seeds: list[int] = Field(default_factory=list, description="tune only: the training seeds to tune on (--seed)")
+    ref: str | None = Field(default=None, min_length=1, description="zoo_evaluate only: the entry, TASK/NAME@VERSION")
+    split: str | None = Field(default=None, min_length=1, description="zoo_evaluate only: the task's reset "
+                              "distribution (--split; default eval)")
 
     @field_validator("overrides")
     @classmethod
@@ -64,10 +70,20 @@ class SweepCell(_Strict):
 
     @model_validator(mode="after")
     def _compare_fields_only_for_compare(self):
-        for kind, fields in (("compare", ("methods", "options", "publish")), ("tune", ("candidates", "score", "seeds"))):
+        for kind, fields in (("compare", ("methods", "options", "publish")), ("tune", ("candidates", "score", "seeds")),
+                             ("zoo_evaluate", ("ref", "split"))):
             given = [k for k in fields if k in self.model_fields_set]
             if self.kind != kind and given:
                 raise ValueError(f"{', '.join(given)}: only for kind {kind} (this cell is {self.kind})")
+        if self.kind == "zoo_evaluate":
+            given = [k for k in ("spec", "overrides", "grid") if getattr(self, k)]
+            if given:
+                raise ValueError(f"{', '.join(given)}: not for kind zoo_evaluate (it evaluates the entry {self.ref!r} "
+                                 "as its provenance describes it)")
+            if not self.ref:
+                raise ValueError("ref: a zoo_evaluate cell needs the entry to evaluate (TASK/NAME@VERSION)")
+        elif not self.spec:
+            raise ValueError(f"spec: a {self.kind} cell needs its spec")
         if self.kind == "tune" and not self.candidates:
             raise ValueError("candidates: a tune cell needs at least one edit.FIELD=V1,V2,... (its --grid)")
         unknown = [p for p in PLACEHOLDER.findall(self.record) if p not in self.grid]

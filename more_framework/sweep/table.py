@@ -50,6 +50,9 @@ def rows(o: Outcome) -> list[tuple[str, ...]]:
         chosen = " ".join((rep.get("chosen") or {}).get("overrides") or []) or "-"
         lines.append(("-", f"tune: {chosen}", "-", "-", "-", "-", str(len(rep.get("candidates") or []))
                       + " candidates"))
+    elif o.cell.kind == "zoo_evaluate":
+        for label, m in (rep.get("targets") or {}).items():
+            lines.append((label, f"zoo: {rep.get('entry', o.cell.ref)}", "-", "-", *_sr_tcr(m), str(m.get("n", "-"))))
     else:
         for label, m in (rep.get("metrics") or {}).get("targets", {}).items():
             lines.append((label, "train", "-", "-", *_sr_tcr(m), str(m.get("n", "-"))))
