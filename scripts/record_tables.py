@@ -195,15 +195,95 @@ def _plugin_prefixes(code: dict) -> list[str]:
 def depends_on(path: str, code: dict) -> bool:
     if path.startswith("more_framework/"):
         return not _presentation(path)
-    return any(path == x or (x.endswith("/") and path.startswith(x)) for x in _plugin_prefixes(code))
+    return path in plugin_closure(code)
+
+
+def _module_of(path: str) -> list[str]:
+    """``plugins/a/b.py`` -> ``[more_plugins, a, b]`` (a package's ``__init__.py`` -> the package)."""
+    parts = ["more_plugins", *Path(path).with_suffix("").parts[1:]]
+    return parts[:-1] if parts[-1] == "__init__" else parts
+
+
+def _file_of(module: list[str]) -> str | None:
+    """The checkout file of a ``more_plugins`` module or package, if there is one."""
+    if not module or module[0] != "more_plugins":
+        return None
+    base = Path("plugins", *module[1:])
+    for f in (base.with_suffix(".py"), base / "__init__.py"):
+        if (ROOT / f).is_file():
+            return str(f)
+    return None
+
+
+def _imports(path: str) -> set[str]:
+    """The plugin files ``path`` imports anywhere in its body (relative or ``more_plugins.`` imports), with the
+    ``__init__.py`` of every package on the way."""
+    import ast
+
+    try:
+        tree = ast.parse((ROOT / path).read_text())
+    except (OSError, SyntaxError):
+        return set()
+    own = _module_of(path)
+    pkg = own if path.endswith("__init__.py") else own[:-1]
+    targets: list[list[str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets += [a.name.split(".") for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = (pkg[: len(pkg) - node.level + 1] if node.level else []) + (node.module or "").split(".")
+            base = [x for x in base if x]
+            targets.append(base)
+            targets += [base + [a.name] for a in node.names]
+    out = set()
+    for t in targets:
+        for i in range(2, len(t) + 1):  # the module and every package above it (their __init__ runs)
+            f = _file_of(t[:i])
+            if f:
+                out.add(f)
+    return out
+
+
+_CLOSURES: dict[tuple[str, ...], frozenset[str]] = {}
+
+
+def plugin_closure(code: dict) -> frozenset[str]:
+    """The plugin files the run's numbers can depend on: the modules of the built-in plugins that took part
+    (their folders; for plugins/methods, the method's own module) and every plugin module they import,
+    transitively, as this checkout's sources read (a participating file whose imports changed has changed
+    itself). The registry imports every installed plugin at start, so a run's ``modules_used`` lists them all;
+    one that took no part is not a dependency."""
+    prefixes = tuple(_plugin_prefixes(code))
+    if prefixes in _CLOSURES:
+        return _CLOSURES[prefixes]
+    todo = ["plugins/__init__.py"] if (ROOT / "plugins" / "__init__.py").is_file() else []
+    for x in prefixes:
+        if x.endswith("/"):
+            todo += [str(f.relative_to(ROOT)) for f in sorted((ROOT / x).rglob("*.py"))]
+        elif (ROOT / x).is_file():
+            todo.append(x)
+            todo += [f for f in _imports(x) if f.endswith("__init__.py")]
+    for f in list(todo):  # the packages above each starting module
+        parts = Path(f).parts
+        todo += [str(Path(*parts[:i], "__init__.py")) for i in range(2, len(parts))
+                 if (ROOT / Path(*parts[:i], "__init__.py")).is_file()]
+    seen: set[str] = set()
+    while todo:
+        f = todo.pop()
+        if f not in seen:
+            seen.add(f)
+            todo += sorted(_imports(f) - seen)
+    _CLOSURES[prefixes] = frozenset(seen)
+    return _CLOSURES[prefixes]
 
 
 def changed_files(rep: dict) -> list[str]:
     """Source files the record's numbers depend on that differ from (or are missing in) the checkout.
 
     With ``modules_used`` (the modules the run imported, recorded at its end) those are the dependencies, less
-    the presentation modules; without it (older records), every computational module of the framework and the
-    folders of the plugins that took part, including files added since."""
+    the presentation modules and the plugin modules that the participating plugins do not reach
+    (:func:`plugin_closure`); without it (older records), every computational module of the framework and the
+    plugin modules of :func:`plugin_closure`, including files added since."""
     code = rep.get("code") or {}
     files = code.get("files") or {}
     if not files:
@@ -211,10 +291,12 @@ def changed_files(rep: dict) -> list[str]:
     now = current_files()
     used = rep.get("modules_used")
     if used is not None:
-        deps = {k for k in used if not _presentation(k)}
+        # the framework modules it imported, and of the plugin modules, those the participating plugins reach
+        deps = {k for k in used if k.startswith("more_framework/") and not _presentation(k)}
+        deps |= {k for k in used if k.startswith("plugins/") and depends_on(k, code)}
         if not any(k.startswith("plugins/") for k in used):
             # a run whose plugins were imported from another checkout (a worktree sharing an editable install)
-            # listed none: the folders of the built-in plugins that took part stand for them
+            # listed none: the modules of the built-in plugins that took part stand for them
             deps |= {k for k in set(files) | set(now) if k.startswith("plugins/") and depends_on(k, code)}
         return sorted(k for k in deps if files.get(k) != now.get(k))
     then = {k: v for k, v in files.items() if depends_on(k, code)}

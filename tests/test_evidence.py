@@ -83,6 +83,27 @@ def test_with_the_modules_a_run_used_only_those_count():
     assert record_tables.changed_files(rep) == []
 
 
+def test_a_plugin_module_imported_by_the_registry_alone_does_not_make_a_row_stale():
+    """The registry imports every installed plugin at start, so every run's modules_used lists the π0.5 plugin;
+    a Push-T run depends on the plugins that took part and on what they import, across folders too."""
+    rep = _report(**{"plugins/pi05/policy.py": "a" * 16, "plugins/diffusion_policy/unet.py": "b" * 16})
+    closure = record_tables.plugin_closure(rep["code"])
+    assert "plugins/diffusion_policy/unet.py" in closure and "plugins/push_t/env.py" in closure
+    assert "plugins/pi05/policy.py" not in closure and "plugins/knife_handover/task.py" not in closure
+    # the Diffusion Policy backbone exports LeRobot checkpoints: a module of another folder it imports counts
+    assert "plugins/lerobot_diffusion/export.py" in closure
+    rep["modules_used"] = ["more_framework/engine.py", "plugins/pi05/policy.py", "plugins/diffusion_policy/unet.py",
+                           "plugins/push_t/env.py"]
+    assert record_tables.changed_files(rep) == ["plugins/diffusion_policy/unet.py"]
+    # the same change to π0.5 marks a run in which π0.5 took part
+    from more_framework.plugin_api.manager import default_registry
+
+    pi = code_fingerprint([default_registry().create("backbone", "pi05")])
+    pi["files"]["plugins/pi05/policy.py"] = "a" * 16
+    assert record_tables.changed_files({"code": pi, "modules_used": ["plugins/pi05/policy.py"]}) == \
+        ["plugins/pi05/policy.py"]
+
+
 def test_modules_used_names_files_by_package_wherever_they_were_imported_from(monkeypatch, tmp_path):
     """A run in a worktree whose editable install points at another checkout still lists its plugin modules, by
     their place in the layout (plugins/...), not by where the interpreter found them."""
