@@ -612,6 +612,9 @@ def inspect_cmd(
     batch_size: int = typer.Option(32, help="edit batch size the activation estimate is for"),
     gradient_checkpointing: bool = typer.Option(False, help="estimate with gradient checkpointing"),
     backbone: str | None = typer.Option(None, help="backbone plugin (default: detected from the checkpoint)"),
+    option: list[str] | None = typer.Option(None, "--option", "-o", help="KEY=VALUE backbone option, as a spec's "
+                                            "policy.options (dotted keys, YAML values; repeatable), e.g. "
+                                            "-o overrides.discrete_state_input=false -o norm_stats=assets/x"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
     zoo: str | None = typer.Option(None, help="zoo root for zoo:REF (default ./zoo or $MORE_ZOO)"),
 ):
@@ -627,7 +630,8 @@ def inspect_cmd(
         if (path / "meta" / "info.json").is_file():
             return _inspect_dataset(path, as_json)
         summary = inspect_checkpoint(path, device=device, dtype=dtype, batch_size=batch_size,
-                                     gradient_checkpointing=gradient_checkpointing, backbone=backbone)
+                                     gradient_checkpointing=gradient_checkpointing, backbone=backbone,
+                                     options=backbone_options(list(option or [])))
     except _errors() as e:
         _fail(e)
     if as_json:
@@ -636,6 +640,17 @@ def inspect_cmd(
         console.print(summary.format(), markup=False, highlight=False)
     if not summary.loadable:
         raise typer.Exit(1)
+
+
+def backbone_options(pairs: list[str]) -> dict:
+    """``["overrides.discrete_state_input=false"]`` -> ``{"overrides": {"discrete_state_input": False}}``: a
+    spec's ``policy.options`` from the command line (YAML values, as overrides take them)."""
+    from omegaconf import OmegaConf
+
+    bad = [p for p in pairs if "=" not in p or not p.partition("=")[0].strip()]
+    if bad:
+        raise ValueError(f"backbone option {bad[0]!r} is not KEY=VALUE (for example -o norm_stats=assets/x)")
+    return OmegaConf.to_container(OmegaConf.from_dotlist(pairs)) if pairs else {}
 
 
 def _inspect_dataset(path: Path, as_json: bool) -> None:

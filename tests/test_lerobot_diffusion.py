@@ -164,3 +164,51 @@ def test_a_checkpoint_that_does_not_fit_the_task_fails_before_any_work(tmp_path)
         f"output_dir={tmp_path / 'run'}"])
     with pytest.raises(SpecError, match="observation 'images.front', which the task does not have"):
         run_spec(spec)
+
+
+@pytest.mark.parametrize("name, release, where", [
+    ("diffusion_v044", "LeRobot >= 0.4", "preprocessor normaliser file (MIN_MAX)"),
+    ("diffusion_v033", "LeRobot < 0.4", "normalize_inputs buffers in model.safetensors (MIN_MAX)")])
+def test_more_inspect_recognises_a_lerobot_diffusion_checkpoint_without_reading_its_weights(name, release, where,
+                                                                                            tmp_path, monkeypatch):
+    """`more inspect DIR` finds the lerobot_diffusion backbone from the checkpoint alone (its config names LeRobot's
+    `diffusion`, which is no backbone of ours), reads its layout, release, dimensions and statistics from the
+    config, the header and the processor files, never the weights, and counts the UNet as what an edit trains."""
+    from typer.testing import CliRunner
+
+    import more_plugins.lerobot_diffusion.backbone as bb
+    from more_framework.cli import app
+
+    d = rebuild(name, tmp_path)
+    policy = LeRobotDiffusionBackbone(observation_keys=KEYS).load(d)
+    with monkeypatch.context() as m:
+        m.setattr(bb, "load_file", lambda *a, **k: pytest.fail("inspect read the weights"))
+        r = CliRunner().invoke(app, ["inspect", str(d), "--device", "cpu", "--dtype", "float32", "--json"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.output)
+    assert (s["backbone"], s["layout"], s["state_dim"], s["action_dim"]) == ("lerobot_diffusion", "lerobot", 6, 5)
+    assert s["details"]["release"] == release and s["stats"]["observation.state"] == where and s["loadable"]
+    assert s["trainable_parameters"] == sum(p.numel() for p in policy.editable_parameters())
+    assert s["parameters"] == sum(v.numel() for v in policy.state_dict().values())
+    # the spec's observation mapping, given as a backbone option, is what the summary shows
+    r = CliRunner().invoke(app, ["inspect", str(d), "--device", "cpu", "-o",
+                                 "observation_keys={observation.state: state, observation.images.front: image, "
+                                 "observation.images.wrist: wrist_image}"])
+    assert r.exit_code == 0 and "observation.images.front [3, 64, 64] -> obs 'image'" in r.output, r.output
+    from more_framework.cli import backbone_options
+
+    assert backbone_options(["overrides.discrete_state_input=false", "norm_stats=assets/a"]) == \
+        {"overrides": {"discrete_state_input": False}, "norm_stats": "assets/a"}
+    r = CliRunner().invoke(app, ["inspect", str(d), "-o", "observation_keys"])
+    assert r.exit_code != 0 and "is not KEY=VALUE" in r.output
+    # without statistics the summary says what the loader would refuse, and the command fails
+    for f in d.glob("policy_*processor*"):
+        f.unlink()
+    if name == "diffusion_v033":
+        from safetensors.torch import load_file, save_file
+
+        w = load_file(str(d / "model.safetensors"))
+        save_file({k: v for k, v in w.items() if not k.startswith(("normalize", "unnormalize"))},
+                  str(d / "model.safetensors"), metadata={"format": "pt"})
+    r = CliRunner().invoke(app, ["inspect", str(d), "--device", "cpu"])
+    assert r.exit_code == 1 and "ERROR" in r.output and "no normalisation statistics for 'observation.state'" in r.output

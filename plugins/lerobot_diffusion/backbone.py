@@ -105,6 +105,21 @@ class LeRobotDiffusionBackbone(Backbone):
             raise ValueError(f"unknown export options {sorted(options)}; lerobot_diffusion takes none")
         return export_lerobot_diffusion(source, directory)
 
+    @staticmethod
+    def claims_checkpoint(directory: Path) -> bool:
+        """A LeRobot ``diffusion`` checkpoint (its config's ``type``, LeRobot's UNet names in the header)."""
+        from .inspect import is_lerobot_diffusion
+
+        return is_lerobot_diffusion(directory)
+
+    def inspect(self, directory: Path, *, device: str = "cuda", dtype: str = "float32", batch_size: int = 32,
+                gradient_checkpointing: bool = False):
+        """Describe a checkpoint without reading its weights (:func:`.inspect.inspect_lerobot_diffusion`)."""
+        from .inspect import inspect_lerobot_diffusion
+
+        return inspect_lerobot_diffusion(directory, observation_keys=self.observation_keys,
+                                         norm_stats=self.norm_stats, device=device, dtype=dtype)
+
     def checkpoint_dtypes(self, directory: Path) -> dict[str, str]:
         return {io.our_key(k): v for k, v in super().checkpoint_dtypes(directory).items() if io.our_key(k)}
 

@@ -1,0 +1,109 @@
+"""``more inspect`` for LeRobot Diffusion Policy checkpoints: what the loader would find, from the config, the
+safetensors header and the processor files alone (the weights are never read; the module whose names and shapes
+the header is checked against is built on the meta device, which allocates nothing).
+
+Which LeRobot release wrote it shows in where the normalisation statistics are: LeRobot >= 0.4 saves them in the
+preprocessor's normaliser file, earlier releases as buffers in ``model.safetensors``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from more_framework.inspect import CheckpointSummary, InspectError, estimate_edit_memory, read_weights_header
+
+from . import checkpoint_io as io
+from .config import LeRobotConfigError, LeRobotDiffusionConfig
+from .policy import LeRobotDiffusionPolicy
+
+
+def is_lerobot_diffusion(directory: Path) -> bool:
+    """A LeRobot ``diffusion`` checkpoint: its config says so and its weights carry LeRobot's UNet names."""
+    directory = Path(directory)
+    try:
+        cfg = json.loads((directory / "config.json").read_text())
+        if cfg.get("type") != "diffusion":
+            return False
+        tensors = read_weights_header(directory)[0]
+    except (OSError, ValueError, InspectError):
+        return False
+    return any(k.startswith("diffusion.unet.") for k in tensors)
+
+
+def _legacy_features(names, features: list[str]) -> dict[str, str]:
+    """Feature -> the buffer prefix that holds its statistics in a LeRobot < 0.4 weights file (header names)."""
+    flat = {f.replace(".", "_"): f for f in features}
+    out: dict[str, str] = {}
+    for prefix in io.LEGACY_PREFIXES:
+        for key in names:
+            if key.startswith(prefix):
+                buffer = key.partition(".buffer_")[2].rpartition(".")[0]
+                if buffer in flat:
+                    out.setdefault(flat[buffer], prefix.rstrip("."))
+    return out
+
+
+def inspect_lerobot_diffusion(directory: str | Path, *, observation_keys: dict | None = None,
+                              norm_stats: str | None = None, device: str = "cuda",
+                              dtype: str = "float32") -> CheckpointSummary:
+    directory = Path(directory)
+    errors: list[str] = []
+    notices: list[str] = []
+    try:
+        raw_cfg = json.loads((directory / "config.json").read_text())
+        cfg = LeRobotDiffusionConfig.from_lerobot(raw_cfg, observation_keys or {})
+    except (OSError, ValueError, LeRobotConfigError) as e:
+        raise InspectError(f"{directory}: cannot be read as a LeRobot Diffusion Policy checkpoint ({e})") from None
+    tensors, _, _ = read_weights_header(directory)
+    ours = {io.our_key(k): t for k, t in tensors.items() if io.our_key(k) is not None}
+    with torch.device("meta"):
+        expected = {k: tuple(v.shape) for k, v in LeRobotDiffusionPolicy(cfg).state_dict().items()}
+    missing = sorted(set(expected) - set(ours))
+    unexpected = sorted(k for k in tensors if io.our_key(k) is None and not k.startswith(io.LEGACY_PREFIXES))
+    if missing or unexpected:
+        errors.append(f"the weights do not match config.json: missing {[io.lerobot_key(k) for k in missing][:8]}, "
+                      f"unexpected {unexpected[:8]}")
+    bad = [f"{io.lerobot_key(k)} {t.shape} (config gives {expected[k]})" for k, t in ours.items()
+           if k in expected and tuple(t.shape) != expected[k]]
+    if bad:
+        errors.append(f"weights of the wrong shape: {bad[:5]}")
+    features = [*cfg.input_features, "action"]
+    modes = io.norm_map(cfg.lerobot, directory)
+    processor = io.processor_stats(directory, norm_stats)
+    legacy = _legacy_features(tensors, features)
+    if processor is not None:
+        release, where = "LeRobot >= 0.4", {f: "preprocessor normaliser file" for f in processor}
+    elif legacy:
+        release, where = "LeRobot < 0.4", {f: f"{p} buffers in {io.WEIGHTS}" for f, p in legacy.items()}
+    else:
+        release, where = "LeRobot (no statistics found)", {}
+    stats = {}
+    for f in features:
+        kind = "ACTION" if f == "action" else str(cfg.input_features[f].get("type", "")).upper()
+        mode = modes.get(kind, "IDENTITY")
+        if f in where:
+            stats[f] = f"{where[f]} ({mode})"
+        elif mode == "IDENTITY":
+            stats[f] = "none needed (IDENTITY)"
+        else:
+            stats[f] = f"missing ({mode})"
+            errors.append(f"no normalisation statistics for {f!r} (mode {mode}): neither a preprocessor normaliser "
+                          "file nor LeRobot < 0.4 buffers in model.safetensors")
+    n = sum(t.numel for k, t in ours.items())
+    trainable = sum(t.numel for k, t in ours.items() if k.startswith("model."))  # the UNet; the encoder is frozen
+    notices.append("activations not estimated (the edit's batch of image windows adds to the memory)")
+    state = cfg.state_feature
+    details = {"release": release,
+               "cameras": ", ".join(f"{c} {list(cfg.shape(c))} -> obs {cfg.observation_keys.get(c, '?')!r}"
+                                    for c in cfg.cameras) or "none",
+               "chunks": f"n_obs_steps {cfg.n_obs_steps}, horizon {cfg.horizon}, n_action_steps {cfg.n_action_steps}",
+               "unet": f"down_dims {list(cfg.down_dims)}, {cfg.noise_scheduler_type} with {cfg.num_train_timesteps} "
+                       f"train / {cfg.num_inference_steps} inference steps, predicts {cfg.prediction_type}"}
+    return CheckpointSummary(
+        directory=str(directory), backbone="lerobot_diffusion", layout="lerobot", parameters=n,
+        trainable_parameters=trainable, memory=estimate_edit_memory(n, trainable, dtype=dtype, device=device),
+        state_dim=cfg.shape(state)[0] if state else None, action_dim=cfg.action_dim, stats=stats,
+        notices=notices, errors=errors, details=details)
