@@ -37,7 +37,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
                                           ("wide_failures", "", method.diagnostic_script_block("push_t_wide_failures")),
                                           ("anchor_rollouts", "", method.anchor_rollouts_block()),
                                           ("wide200", "", method.wide200_block()),
-                                          ("interp_loss", "", method.interpolation_loss_block())],
+                                          ("interp_loss", "", method.interpolation_loss_block()),
+                                          ("criterion", "", method.criterion_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
             ROOT / "docs" / "evaluation.md": [("offline", "", evaluation.offline_block())],
             ROOT / "docs" / "tasks" / "quadruped.md": [("gait", "## The shipped gait\n\n", gait.gait_block())]}

@@ -193,6 +193,44 @@ WIDE200 = [("the spec's edit (gamma 0.02)", "push_t_wide200"),
             "push_t_interp_auto_wide200")]
 
 
+#: the criterion per task, for the shipped setting and the held-out choice: (task, setting, record)
+CRITERION = [("Push-T", "the spec's edit (gamma 0.02), 200 wider starts per seed", "push_t_wide200"),
+             ("Push-T", "halfway to the edit (edit.interpolate=0.5, more tune --score initial's choice), 200 fresh "
+              "wider starts per seed", "push_t_interp0.5_fresh200"),
+             ("Push-Wall", "the spec's edit (gamma 0.002, the paper's)", "push_wall_demos"),
+             ("Push-Wall", "gamma 0.01 (more tune --score initial's choice)", "push_wall_tuned"),
+             ("Push-Pillars", "the spec's edit (4 -> 1)", "push_pillars_4to1"),
+             ("Knife handover", "the spec's edit (gamma 0.005, the paper's)", "knife_3seeds")]
+
+
+def criterion_block() -> str:
+    """Issue 17's criterion on every task: wider-start TCR against the base's in the same run, and SR on the
+    evaluation's starts, with the base's own completion there (an SR cannot exceed the TCR it is part of)."""
+    lines = ["| task | setting | eval SR pooled (95 % CI) | base's eval TCR | wider-start TCR pooled (95 % CI) | "
+             "base's wider-start TCR | edited - base | TCR >= base - 3 | SR >= 95 | code |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for task, label, name in CRITERION:
+        rep = report(name)
+        if rep is None:
+            lines.append(f"| {task} | {label} | not run (`{name}`: no record) | | | | | | | |")
+            continue
+        run = run_report(rep)
+        ev = pooled_counts([t.edited for t in run.targets])
+        bev = pooled_counts([t.base for t in run.targets])
+        wide = pooled_counts([t.edited_robust for t in run.targets])
+        base = pooled_counts([t.base_robust for t in run.targets])
+        if None in (ev, bev, wide, base):
+            lines.append(f"| {task} | {label} | (no wider-start evaluation in `{name}`) | | | | | | | "
+                         f"{code_cell(rep, notes, name)} |")
+            continue
+        sr, tcr, btcr = 100 * ev[0] / ev[2], 100 * wide[1] / wide[2], 100 * base[1] / base[2]
+        lines.append(f"| {task} | {label} | {rate(ev[0], ev[2])} | {rate(bev[1], bev[2])} | {rate(wide[1], wide[2])} "
+                     f"| {rate(base[1], base[2])} | {tcr - btcr:+.1f} | {'yes' if tcr >= btcr - 3 else 'no'} "
+                     f"| {'yes' if sr >= 95 else 'no'} | {code_cell(rep, notes, name)} |")
+    return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
+
+
 def wide200_block() -> str:
     """Each setting's pooled SR (evaluation starts) and wider-start TCR against the base's, and whether it meets
     the criterion of docs/method.md (wider TCR >= the base's - 3 and SR >= 95, on the point estimates)."""
