@@ -203,6 +203,19 @@ CRITERION = [("Push-T", "the spec's edit (gamma 0.02), 200 wider starts per seed
              ("Knife handover", "the spec's edit (gamma 0.005, the paper's)", "knife_3seeds")]
 
 
+def _criterion_counts(rep: dict):
+    """(eval SR counts of the edit, eval counts of the base, wider-start counts of the edit and of the base), each
+    pooled over targets and seeds; None when the record has no wider-start evaluation."""
+    run = run_report(rep)
+    counts = tuple(pooled_counts([getattr(t, k) for t in run.targets])
+                   for k in ("edited", "base", "edited_robust", "base_robust"))
+    return None if None in counts else counts
+
+
+def _pct(c, i: int) -> float:
+    return 100 * c[i] / c[2]
+
+
 def criterion_block() -> str:
     """Issue 17's criterion on every task: wider-start TCR against the base's in the same run, and SR on the
     evaluation's starts, with the base's own completion there (an SR cannot exceed the TCR it is part of)."""
@@ -212,22 +225,16 @@ def criterion_block() -> str:
     notes: list[str] = []
     for task, label, name in CRITERION:
         rep = report(name)
-        if rep is None:
-            lines.append(f"| {task} | {label} | not run (`{name}`: no record) | | | | | | | |")
+        counts = _criterion_counts(rep) if rep is not None else None
+        if counts is None:
+            why = f"not run (`{name}`: no record)" if rep is None else f"(no wider-start evaluation in `{name}`)"
+            lines.append(f"| {task} | {label} | {why} | | | | | | | {code_cell(rep, notes, name)} |".replace("|  |", "| |"))
             continue
-        run = run_report(rep)
-        ev = pooled_counts([t.edited for t in run.targets])
-        bev = pooled_counts([t.base for t in run.targets])
-        wide = pooled_counts([t.edited_robust for t in run.targets])
-        base = pooled_counts([t.base_robust for t in run.targets])
-        if None in (ev, bev, wide, base):
-            lines.append(f"| {task} | {label} | (no wider-start evaluation in `{name}`) | | | | | | | "
-                         f"{code_cell(rep, notes, name)} |")
-            continue
-        sr, tcr, btcr = 100 * ev[0] / ev[2], 100 * wide[1] / wide[2], 100 * base[1] / base[2]
+        ev, bev, wide, base = counts
+        d = _pct(wide, 1) - _pct(base, 1)
         lines.append(f"| {task} | {label} | {rate(ev[0], ev[2])} | {rate(bev[1], bev[2])} | {rate(wide[1], wide[2])} "
-                     f"| {rate(base[1], base[2])} | {tcr - btcr:+.1f} | {'yes' if tcr >= btcr - 3 else 'no'} "
-                     f"| {'yes' if sr >= 95 else 'no'} | {code_cell(rep, notes, name)} |")
+                     f"| {rate(base[1], base[2])} | {d:+.1f} | {'yes' if d >= -3 else 'no'} "
+                     f"| {'yes' if _pct(ev, 0) >= 95 else 'no'} | {code_cell(rep, notes, name)} |")
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
 
 
@@ -239,20 +246,16 @@ def wide200_block() -> str:
     notes: list[str] = []
     for label, name in WIDE200:
         rep = report(name)
-        if rep is None:
-            lines.append(f"| {label} | not run (`{name}`: no record) | | | | | |")
+        counts = _criterion_counts(rep) if rep is not None else None
+        if counts is None:
+            why = f"not run (`{name}`: no record)" if rep is None else f"(no wider-start evaluation in `{name}`)"
+            lines.append(f"| {label} | {why} | | | | | {code_cell(rep, notes, name)} |".replace("|  |", "| |"))
             continue
-        run = run_report(rep)
-        ev = pooled_counts([t.edited for t in run.targets])
-        wide = pooled_counts([t.edited_robust for t in run.targets])
-        base = pooled_counts([t.base_robust for t in run.targets])
-        if ev is None or wide is None or base is None:
-            lines.append(f"| {label} | (no wider-start evaluation in `{name}`) | | | | | {code_cell(rep, notes, name)} |")
-            continue
-        sr, tcr, btcr = 100 * ev[0] / ev[2], 100 * wide[1] / wide[2], 100 * base[1] / base[2]
-        ok = tcr >= btcr - 3 and sr >= 95
+        ev, _, wide, base = counts
+        d = _pct(wide, 1) - _pct(base, 1)
+        ok = d >= -3 and _pct(ev, 0) >= 95
         lines.append(f"| {label} | {rate(ev[0], ev[2])} | {rate(wide[1], wide[2])} | {rate(base[1], base[2])} | "
-                     f"{tcr - btcr:+.1f} | {'yes' if ok else 'no'} | {code_cell(rep, notes, name)} |")
+                     f"{d:+.1f} | {'yes' if ok else 'no'} | {code_cell(rep, notes, name)} |")
     return "\n".join(lines + ([""] + list(dict.fromkeys(notes)) if notes else []))
 
 
