@@ -6,7 +6,7 @@ differs. A re-run that moves a number therefore shows in the diff of the sentenc
 the diff can see whether the sentence still holds (the words around a number are not rewritten).
 
 ``ROLE`` is ``base`` or ``edited`` (the two policies of an apply record) or ``compare:METHOD`` (a method's row of a
-compare record). ``METRIC`` is one of
+compare record; ``compare:original_policy`` is its row of the original policy). ``METRIC`` is one of
 
 * ``sr``, ``tcr``: pooled over targets and training seeds, on the evaluation's starts (``87.3``);
 * ``wide_sr``, ``wide_tcr``: the same on the wider starts of ``eval.robustness``;
@@ -42,6 +42,8 @@ def _counts(record: str, role: str):
     if role not in ("base", "edited") and not role.startswith("compare:"):
         raise InlineError(f"inline number: role {role!r} of {record!r} is not base, edited or compare:METHOD")
     c = cells(Row("", record, role, ""))
+    if c is None and role.startswith("compare:") and "_" in role:  # a row named with spaces: compare:original_policy
+        c = cells(Row("", record, role.replace("_", " "), ""))
     if c is None:
         raise InlineError(f"inline number: record {record!r} (role {role}) is missing")
     return c
