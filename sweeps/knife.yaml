@@ -11,6 +11,12 @@ cells:
     record: knife_3seeds
     overrides: [&seeds "eval.training_seeds=[0,1,2]", &targets "targets=[[handle_first],[blade_first]]",
                 &wide "eval.robustness={split: eval_wide}", &nopub publish.enabled=false]
+  # gamma chosen from held-out editing data (the initial states' redirected share), grid fixed before it ran
+  - kind: tune
+    spec: specs/knife_handover.yaml
+    record: tune_knife_gamma_initial
+    candidates: ["edit.gamma=0.002,0.005,0.01,0.02"]
+    score: initial
   - kind: compare
     spec: specs/knife_handover.yaml
     record: knife_compare

@@ -17,6 +17,7 @@ compare record; ``compare:original_policy`` is its row of the original policy). 
   same record, in points, signed (``-2.2``);
 * ``factors`` (role ``edited``): the interpolation factor each edit kept (``0.75 in 4 and 0.5 in 2 of the 6
   edits``);
+* ``chosen`` (role ``tune``): what a `more tune` record chose (``edit.gamma=0.01``);
 * ``commit``: the short commit the record ran on.
 """
 
@@ -62,6 +63,12 @@ def value(record: str, role: str, metric: str) -> str:
         if rep is None:
             raise InlineError(f"inline number: record {record!r} is missing")
         return ((rep.get("code") or {}).get("git_commit") or "unknown")[:7]
+    if metric == "chosen":  # a tune record's choice (role tune)
+        rep = report(record)
+        chosen = ((rep or {}).get("chosen") or {}).get("overrides")
+        if not chosen:
+            raise InlineError(f"inline number: record {record!r} is missing or chose nothing")
+        return " ".join(chosen)
     if metric == "factors":
         return _factors(record, role)
     c = _counts(record, role)
