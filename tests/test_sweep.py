@@ -13,7 +13,7 @@ import torch
 import yaml
 from conftest import TINY_DP
 
-from more_framework.records import write_record
+from more_framework.records import load_record, write_record
 from more_framework.spec.loader import SpecError, load_yaml_model
 from more_framework.sweep.plan import check_cells, expand, format_value, load_cell_spec, load_sweep, same_command
 from more_framework.sweep.schema import SweepFile
@@ -229,10 +229,14 @@ def test_the_small_sweep_evaluates_every_shipped_entry_and_its_records_are_its_c
     assert len(problems) == len(zoo_cells) and all("never replaced" in p for p in problems)
     c = zoo_cells[-1]
     assert c.command == f"more zoo evaluate {c.ref} --split eval_wide --record {c.name}"
-    assert same_command(f"more zoo evaluate {c.ref} --zoo {ROOT / 'zoo'} --split eval_wide --record {c.name}",
-                        c.command, ROOT / "zoo")
-    assert not same_command(f"more zoo evaluate {c.ref} --zoo /elsewhere --split eval_wide --record {c.name}",
-                            c.command, ROOT / "zoo")
+    # a record made with another checkout's --zoo matches when it evaluated the same entry (its digest)
+    recorded = f"more zoo evaluate {c.ref} --zoo /elsewhere/zoo --split eval_wide --record {c.name}"
+    assert same_command(recorded, c.command, ignore_zoo=True) and not same_command(recorded, c.command)
+    from more_framework.sweep.plan import _same_entry
+
+    rec = load_record(c.name, root=ROOT / "results" / "records")
+    assert _same_entry(c, rec)
+    assert not _same_entry(c, {"report": {**rec["report"], "entry_digest": "0" * 64}})
 
 
 def test_a_zoo_evaluate_cell_runs_the_serial_evaluation(tmp_path, monkeypatch):

@@ -180,8 +180,7 @@ def _check_record(c: Cell, records, overwrite: bool) -> None:
     record_path(c.name, records)  # a bad name
     rec = None if overwrite else load_record(c.name, records)
     if rec is not None:
-        zoo = zoo_store().root if c.kind == "zoo_evaluate" else None
-        if not same_command(rec.get("command") or "", c.command, zoo):
+        if not same_command(rec.get("command") or "", c.command, _same_entry(c, rec)):
             raise RecordError(f"record {c.name!r} exists ({record_path(c.name, records)}) and was made by "
                               f"another command ({rec.get('command')!r}); choose another record name or pass "
                               "--overwrite-record")
@@ -190,15 +189,27 @@ def _check_record(c: Cell, records, overwrite: bool) -> None:
     check_writable(c.name, records, overwrite=overwrite)
 
 
+def _same_entry(c: Cell, rec: dict) -> bool:
+    """A zoo_evaluate cell's record evaluated the entry the cell names, byte for byte (its digest), whichever zoo
+    folder the record's command gave."""
+    if c.kind != "zoo_evaluate":
+        return False
+    try:
+        return rec["report"].get("entry_digest") == zoo_store().resolve(c.ref).digest
+    except (ZooError, KeyError, AttributeError):
+        return False
+
+
 #: flags of a recorded command that do not change what it computes
 _NOT_WORK = ("--overwrite-record", "--overwrite")
 
 
-def same_command(recorded: str, command: str, zoo: Path | None = None) -> bool:
+def same_command(recorded: str, command: str, ignore_zoo: bool = False) -> bool:
     """Whether a record's command is this command: the same command and spec, and the same other words in any
     order (as the shell splits them, whatever the quoting: a record written from the shell joins its words with
     spaces), less the overwrite flags and ``name=`` (which names the output folder only, as the results tables'
-    spec check treats it); ``--zoo PATH`` counts as absent where PATH is ``zoo``, the zoo used without it."""
+    spec check treats it); with ``ignore_zoo``, less ``--zoo PATH`` (the caller has checked that the record
+    evaluated the very entry the cell names: PATH is another checkout's absolute path)."""
     def words(s: str) -> tuple:
         try:
             w = shlex.split(s)
@@ -207,10 +218,9 @@ def same_command(recorded: str, command: str, zoo: Path | None = None) -> bool:
         if w and is_more_program(w[0]):  # the entry point, or `python -m more_framework.cli` (older records)
             w[0] = "more"
         w = shlex.split(" ".join(x for x in w if x not in _NOT_WORK))
-        if zoo is not None and "--zoo" in w[:-1]:
+        if ignore_zoo and "--zoo" in w[:-1]:
             i = w.index("--zoo")
-            if Path(w[i + 1]).resolve() == Path(zoo).resolve():
-                w = w[:i] + w[i + 2:]
+            w = w[:i] + w[i + 2:]
         return tuple(w[:3]), sorted(x for x in w[3:] if not x.startswith("name="))
 
     return words(recorded) == words(command)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from more_framework.inspect import CheckpointSummary, InspectError, estimate_edit_memory, read_weights_header
+from more_framework.plugin_api import CheckpointSummary, InspectError, estimate_edit_memory, read_weights_header
 
 from . import checkpoint_io as io
 from .config import LeRobotConfigError, LeRobotDiffusionConfig
