@@ -18,6 +18,7 @@ from more_framework.plugin_api import Backbone
 
 from . import checkpoint_io as io
 from .config import LeRobotConfigError, LeRobotDiffusionConfig
+from .inspect import weight_problems
 from .policy import LeRobotDiffusionPolicy
 
 
@@ -57,16 +58,10 @@ class LeRobotDiffusionBackbone(Backbone):
             raise ValueError(f"{directory}: no {io.WEIGHTS}")
         raw = load_file(str(weights))
         state = {io.our_key(k): v for k, v in raw.items() if io.our_key(k) is not None}
-        expected = policy.state_dict()
-        missing = sorted(set(expected) - set(state))
-        unexpected = sorted(k for k in raw if io.our_key(k) is None and not k.startswith(io.LEGACY_PREFIXES))
-        if missing or unexpected:
-            raise ValueError(f"{directory}: the weights do not match config.json: missing "
-                             f"{[io.lerobot_key(k) for k in missing][:8]}, unexpected {unexpected[:8]}")
-        bad = [f"{io.lerobot_key(k)} {tuple(v.shape)} (config gives {tuple(expected[k].shape)})"
-               for k, v in state.items() if v.shape != expected[k].shape]
-        if bad:
-            raise ValueError(f"{directory}: weights of the wrong shape: {bad[:5]}")
+        problems = weight_problems({k: tuple(v.shape) for k, v in raw.items()},
+                                   {k: tuple(v.shape) for k, v in policy.state_dict().items()})
+        if problems:
+            raise ValueError(f"{directory}: {problems[0]}")
         policy.load_state_dict({k: v.float() for k, v in state.items()})
         features = [*cfg.input_features, "action"]
         stats = io.processor_stats(directory, self.norm_stats) or io.legacy_stats(raw, features)

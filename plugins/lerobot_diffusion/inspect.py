@@ -33,6 +33,24 @@ def is_lerobot_diffusion(directory: Path) -> bool:
     return any(k.startswith("diffusion.unet.") for k in tensors)
 
 
+def weight_problems(shapes: dict[str, tuple], expected: dict[str, tuple]) -> list[str]:
+    """What keeps LeRobot weights (``{LeRobot key: shape}``) from loading into the policy whose state dict has
+    ``expected`` (``{our key: shape}``): names that do not match, then shapes that differ. The loader refuses with
+    the first; ``more inspect`` lists them all."""
+    ours = {io.our_key(k): s for k, s in shapes.items() if io.our_key(k) is not None}
+    missing = sorted(set(expected) - set(ours))
+    unexpected = sorted(k for k in shapes if io.our_key(k) is None and not k.startswith(io.LEGACY_PREFIXES))
+    out = []
+    if missing or unexpected:
+        out.append(f"the weights do not match config.json: missing {[io.lerobot_key(k) for k in missing][:8]}, "
+                   f"unexpected {unexpected[:8]}")
+    bad = [f"{io.lerobot_key(k)} {s} (config gives {expected[k]})" for k, s in ours.items()
+           if k in expected and tuple(s) != tuple(expected[k])]
+    if bad:
+        out.append(f"weights of the wrong shape: {bad[:5]}")
+    return out
+
+
 def _legacy_features(names, features: list[str]) -> dict[str, str]:
     """Feature -> the buffer prefix that holds its statistics in a LeRobot < 0.4 weights file (header names)."""
     flat = {f.replace(".", "_"): f for f in features}
@@ -61,15 +79,7 @@ def inspect_lerobot_diffusion(directory: str | Path, *, observation_keys: dict |
     ours = {io.our_key(k): t for k, t in tensors.items() if io.our_key(k) is not None}
     with torch.device("meta"):
         expected = {k: tuple(v.shape) for k, v in LeRobotDiffusionPolicy(cfg).state_dict().items()}
-    missing = sorted(set(expected) - set(ours))
-    unexpected = sorted(k for k in tensors if io.our_key(k) is None and not k.startswith(io.LEGACY_PREFIXES))
-    if missing or unexpected:
-        errors.append(f"the weights do not match config.json: missing {[io.lerobot_key(k) for k in missing][:8]}, "
-                      f"unexpected {unexpected[:8]}")
-    bad = [f"{io.lerobot_key(k)} {t.shape} (config gives {expected[k]})" for k, t in ours.items()
-           if k in expected and tuple(t.shape) != expected[k]]
-    if bad:
-        errors.append(f"weights of the wrong shape: {bad[:5]}")
+    errors += weight_problems({k: tuple(t.shape) for k, t in tensors.items()}, expected)
     features = [*cfg.input_features, "action"]
     modes = io.norm_map(cfg.lerobot, directory)
     processor = io.processor_stats(directory, norm_stats)
