@@ -482,10 +482,9 @@ def spec_schema():
 
 
 def _zoo(root: str | None):
-    from .resolve import find_path
-    from .zoo.store import ZooStore
+    from .zoo.store import default_store
 
-    return ZooStore(find_path(root or os.environ.get("MORE_ZOO", "zoo")))
+    return default_store(root)
 
 
 @zoo_app.command("list")
@@ -573,6 +572,28 @@ def zoo_evaluate(
     console.print(f"{rep['entry']} on {split} ({rep['n']} rollouts): TCR {rep['tcr']:.1f} [{lo:.1f}, {hi:.1f}], "
                   f"modes {rep['modes']}; SR per target "
                   + ", ".join(f"{k} {v['sr']:.1f}" for k, v in rep["targets"].items()))
+
+
+@zoo_app.command("remove")
+def zoo_remove(ref: str = typer.Argument(..., help="the version to delete, ns/name@N"),
+               yes: bool = typer.Option(False, "--yes", help="delete; without it, only list what would go"),
+               zoo: str | None = typer.Option(None, help="zoo root (default ./zoo or $MORE_ZOO)")):
+    """Delete one version of an entry and its evaluations. Without --yes it lists what would be deleted and
+    deletes nothing. Refused for an entry that another entry names as its parent."""
+    store = _zoo(zoo)
+    try:
+        entry, files = store.removal(ref)
+        if yes:
+            files = store.remove(ref)
+    except _errors() as err:
+        _fail(err)
+    for f in files:
+        print(f.relative_to(store.root))
+    if not yes:
+        console.print(f"{entry.ref}: {len(files)} file(s) would be deleted; pass --yes to delete them",
+                      highlight=False)
+        raise typer.Exit(1)
+    console.print(f"removed {entry.ref} ({len(files)} file(s))", highlight=False)
 
 
 @zoo_app.command("fetch")

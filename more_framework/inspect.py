@@ -226,8 +226,10 @@ def generic_summary(directory: Path, backbone: str, *, device: str = "cuda", dty
     tensors, _, _ = read_weights_header(directory)
     cfg = read_json(Path(directory) / "config.json")
     n = sum(t.numel for t in tensors.values() if t.dtype.startswith(("F", "BF")))
+    # the backbone's own layout when the checkpoint names it (as ours do); otherwise nothing is known of it
+    layout = "more" if _declared_type(Path(directory)) == backbone else "unrecognised"
     return CheckpointSummary(
-        directory=str(directory), backbone=backbone, layout="more", parameters=n, trainable_parameters=n,
+        directory=str(directory), backbone=backbone, layout=layout, parameters=n, trainable_parameters=n,
         memory=estimate_edit_memory(n, n, dtype=dtype, device=device),
         state_dim=cfg.get("state_dim") or cfg.get("obs_dim"), action_dim=cfg.get("action_dim"),
         notices=["no backbone-specific inspection: every floating tensor counted as trainable, activations not "

@@ -12,7 +12,5 @@ cells:
   - {kind: zoo_evaluate, ref: knife_handover/pi05-more-handle_first@1, record: zoo_knife_handover_pi05-more-handle_first_v1}
   - {kind: zoo_evaluate, ref: push_wall/dp-base@1, record: zoo_push_wall_dp-base_v1}
   - {kind: zoo_evaluate, ref: push_pillars/dp-base@1, record: zoo_push_pillars_dp-base_v1}
-  - {kind: zoo_evaluate, ref: push_t/dp-base@1, record: zoo_push_t_dp-base_v1}
   - {kind: zoo_evaluate, ref: push_t/dp-base@2, record: zoo_push_t_dp-base_v2}
-  - {kind: zoo_evaluate, ref: push_t/dp-base@1, split: eval_wide, record: zoo_push_t_dp-base_v1_eval_wide}
   - {kind: zoo_evaluate, ref: push_t/dp-base@2, split: eval_wide, record: zoo_push_t_dp-base_v2_eval_wide}

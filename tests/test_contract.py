@@ -19,7 +19,7 @@ def push_t():
     reg = default_registry()
     task, backbone = reg.create("task", "push_t"), reg.create("backbone", "diffusion_policy")
     extractor = reg.create("feature_extractor", "dp_action_reconstruction")
-    policy = backbone.load(ZooStore(ROOT / "zoo").resolve("push_t/dp-base@1").path)
+    policy = backbone.load(ZooStore(ROOT / "zoo").resolve("push_t/dp-base@2").path)
     return task, backbone, extractor, policy
 
 

@@ -92,6 +92,32 @@ def test_a_policy_drawing_its_own_noise_runs_with_a_warning(ray_cluster):
         rollout_distributed(task, policy, SEEDS[:3], Cluster(actors=3))
 
 
+@pytest.mark.timeout(120)
+def test_actors_that_other_work_leaves_no_cpus_for_are_refused_not_awaited(ray_cluster, push_t):
+    """Other work on the cluster (here an actor holding one of its 2 CPUs, as a sweep's cell does) leaves room for
+    one actor: asking for two is refused at once, naming the CPUs held, instead of Ray waiting for them forever.
+    One actor still runs."""
+    ray, (task, policy) = ray_cluster, push_t
+
+    @ray.remote(num_cpus=1)
+    class Holder:
+        def ping(self):
+            return True
+
+    from more_framework.eval import distributed
+
+    distributed._drop_actors(ray, [a for _, kept in distributed._pool["actors"].values() for a in kept])
+    holder = Holder.remote()
+    ray.get(holder.ping.remote(), timeout=60)
+    try:
+        with pytest.raises(ValueError, match="1 of its 2 are held by other work"):
+            rollout_distributed(task, policy, SEEDS[:2], Cluster(actors=2))
+        eps = rollout_distributed(task, policy, SEEDS[:2], Cluster(actors=1))
+        assert len(eps) == 2
+    finally:
+        ray.kill(holder)
+
+
 def test_noise_rows_give_a_share_of_the_whole_batch_draw(push_t):
     _, policy = push_t
     whole = policy.draw_noise((5, 3), torch.Generator().manual_seed(1))

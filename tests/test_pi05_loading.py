@@ -210,6 +210,10 @@ def test_discrete_state_input_false_keeps_the_state_out_of_the_prompt(tmp_path, 
     a1 = policy.predict_action_chunk(obs, torch.Generator().manual_seed(3))
     a2 = policy.predict_action_chunk(other, torch.Generator().manual_seed(3))
     torch.testing.assert_close(a1, a2)
+    # nor is it needed: a task without a state observation runs the same
+    stateless = {k: v for k, v in obs.items() if k != policy.config.state_key}
+    assert policy.prompts(stateless) == policy.prompts(obs)
+    torch.testing.assert_close(policy.predict_action_chunk(stateless, torch.Generator().manual_seed(3)), a1)
 
 
 def test_openpi_mean_std_flag_and_unsupported_modes(tmp_path, libero_weights, capsys):

@@ -63,7 +63,7 @@ FAULTS = {
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs/push_t.yaml"
-BASE = "push_t/dp-base@1"
+BASE = "push_t/dp-base@2"
 
 
 def _cli(*args: str) -> tuple[int, str]:

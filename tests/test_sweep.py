@@ -212,12 +212,12 @@ def test_the_small_sweep_evaluates_every_shipped_entry_and_its_records_are_its_c
     evaluation the zoo table shows; against the committed records every cell is done (its record was made by the
     cell's serial command), and from an empty records folder every zoo cell is refused before any work, because
     its entry already holds that evaluation and one is never replaced."""
-    from more_framework.sweep.plan import zoo_store
+    from more_framework.zoo.store import default_store
 
     monkeypatch.chdir(ROOT)
     cells = load_sweep(ROOT / "sweeps" / "small.yaml")
     assert "sweeps/small.yaml" in (ROOT / "scripts" / "results_small.sh").read_text()
-    store = zoo_store()
+    store = default_store()
     shown = {(e.ref, x["id"]) for e in store.list() for x in store.evaluations(e)}
     evals = {(store.resolve(c.ref).ref, f"{c.split or 'eval'}-n50-from100000-sample0") for c in cells
              if c.kind == "zoo_evaluate"}

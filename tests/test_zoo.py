@@ -97,3 +97,83 @@ def test_unknown_version_lists_versions(tmp_path):
     z.publish("t/m", _write, {})
     with pytest.raises(ZooError, match=r"versions: \[1\]"):
         z.resolve("t/m@7")
+
+
+# ------------------------------------------------------------------------------------------------ removing
+def test_remove_deletes_one_named_version_and_its_evaluations_only(tmp_path):
+    z = ZooStore(tmp_path)
+    e1 = z.publish("task/model", _write, {"kind": "base"})
+    e2 = z.publish("task/model", _write, {"kind": "base"})
+    z.add_evaluation(e1, "eval-n2", {"sr": 1.0})
+    z.add_evaluation(e2, "eval-n2", {"sr": 0.5})
+    with pytest.raises(ZooError, match="name the version"):
+        z.removal("task/model")  # "latest" is never what is deleted
+    entry, files = z.removal("task/model@1")
+    assert entry.ref == "task/model@1"
+    assert sorted(f.relative_to(tmp_path).as_posix() for f in files) == [
+        "task/model/evaluations/v1/eval-n2.json", "task/model/v1/MANIFEST.json", "task/model/v1/config.json",
+        "task/model/v1/model.safetensors", "task/model/v1/provenance.json"]
+    assert (tmp_path / "task/model/v1").is_dir()  # removal() only says what would go
+    assert z.remove("task/model@1") == files
+    assert [e.ref for e in z.list()] == ["task/model@2"]
+    assert [x["id"] for x in z.evaluations(z.resolve("task/model@2"))] == ["eval-n2"]
+    assert not (tmp_path / "task/model/evaluations/v1").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftover staging
+    assert z.publish("task/model", _write, {"kind": "base"}).ref == "task/model@3"  # versions never reused
+    z.remove("task/model@2"), z.remove("task/model@3")
+    assert not (tmp_path / "task").exists()  # the emptied name and namespace folders go too
+
+
+def test_remove_refuses_a_parent_and_removes_a_corrupted_entry(tmp_path):
+    z = ZooStore(tmp_path)
+    base = z.publish("task/base", _write, {"kind": "base"})
+    z.publish("task/edited", _write, {"kind": "edited", "parent": {"ref": base.ref, "digest": base.digest}})
+    with pytest.raises(ZooError, match="parent of task/edited@1; remove those first"):
+        z.remove("task/base@1")
+    assert z.resolve("task/base@1")
+    (tmp_path / "task/edited/v1/model.safetensors").write_bytes(b"tampered")
+    with pytest.raises(ZooIntegrityError):
+        z.resolve("task/edited@1")
+    z.remove("task/edited@1")  # an entry that fails verification can still be removed
+    z.remove("task/base@1")
+    assert z.list() == []
+    with pytest.raises(ZooError, match="no zoo entry"):
+        z.remove("task/base@1")
+
+
+def test_more_zoo_remove_lists_without_yes_and_deletes_with_it(tmp_path):
+    from typer.testing import CliRunner
+
+    from more_framework.cli import app
+
+    z = ZooStore(tmp_path)
+    z.publish("task/model", _write, {"kind": "base"})
+    run = CliRunner().invoke(app, ["zoo", "remove", "task/model@1", "--zoo", str(tmp_path)])
+    assert run.exit_code == 1 and "task/model/v1/model.safetensors" in run.output and "--yes" in run.output
+    assert z.resolve("task/model@1")
+    run = CliRunner().invoke(app, ["zoo", "remove", "task/model", "--zoo", str(tmp_path), "--yes"])
+    assert run.exit_code == 2 and "name the version" in run.output and z.resolve("task/model@1")
+    run = CliRunner().invoke(app, ["zoo", "remove", "task/model@1", "--zoo", str(tmp_path), "--yes"])
+    assert run.exit_code == 0 and "removed task/model@1 (4 file(s))" in run.output
+    assert z.list() == []
+
+
+def test_inspect_names_the_layout_only_of_a_checkpoint_that_names_its_backbone(tmp_path):
+    """A backbone without its own inspection is summarised from the safetensors header: "more" layout when the
+    checkpoint names that backbone (ours do), "unrecognised" when it names another."""
+    import shutil
+    from pathlib import Path
+
+    from more_framework.inspect import inspect_checkpoint
+
+    root = Path(__file__).resolve().parent.parent
+    ours = ZooStore(root / "zoo").resolve("push_t/dp-base@2").path
+    s = inspect_checkpoint(ours, device="cpu", backbone="diffusion_policy")
+    assert (s.layout, s.backbone, s.state_dim, s.action_dim) == ("more", "diffusion_policy", 5, 2)
+    foreign = tmp_path / "foreign"
+    shutil.copytree(ours, foreign)
+    cfg = json.loads((foreign / "config.json").read_text())
+    cfg["type"] = "somebody_elses_policy"  # a checkpoint another stack wrote, inspected as a Diffusion Policy
+    (foreign / "config.json").write_text(json.dumps(cfg))
+    f = inspect_checkpoint(foreign, device="cpu", backbone="diffusion_policy")
+    assert f.layout == "unrecognised" and f.parameters == s.parameters

@@ -149,16 +149,26 @@ def _actors(ray, cluster: Cluster, n: int) -> list:
     if _pool["job"] != job:  # a new Ray session: the old handles are gone
         _pool.update(job=job, actors={})
     key = (cluster.cpus_per_actor, cluster.gpus_per_actor)
-    cpus = ray.cluster_resources().get("CPU", 0)
+    cpus, total = _usable_cpus(ray), ray.cluster_resources().get("CPU", 0)
     if n * key[0] > cpus:  # Ray would wait for the CPUs forever
-        raise ValueError(f"{n} actors of {key[0]:g} CPUs each do not fit the cluster's {cpus:g} CPUs: set fewer "
-                         "actors, or a smaller cpus_per_actor")
+        held = f" ({total - cpus:g} of its {total:g} are held by other work)" if total > cpus else ""
+        raise ValueError(f"{n} actors of {key[0]:g} CPUs each do not fit the {cpus:g} CPUs the cluster can give "
+                         f"them{held}: set fewer actors, or a smaller cpus_per_actor")
     for other in [k for k in _pool["actors"] if k != key]:  # kept actors of another shape would hold the CPUs
         _drop_actors(ray, list(_pool["actors"].pop(other)[1]))
     cls, have = _pool["actors"].setdefault(key, (ray.remote(num_cpus=key[0], num_gpus=key[1])(ShardActor), []))
     while len(have) < n:
         have.append(cls.remote(max(1, int(cluster.cpus_per_actor))))
     return have[:n]
+
+
+def _usable_cpus(ray) -> float:
+    """The CPUs this process's rollout actors can have: those free now plus those its kept actors hold (kept
+    actors of another shape are stopped to make room). Work of others (a sweep's cells, other drivers' actors)
+    holds the rest, and Ray would wait for it without end."""
+    mine = _pool["job"] == ray.get_runtime_context().get_job_id()
+    held = sum(k[0] * len(have) for k, (_, have) in _pool["actors"].items()) if mine else 0
+    return ray.available_resources().get("CPU", 0) + held
 
 
 def _drop_actors(ray, actors: list) -> None:
@@ -184,7 +194,7 @@ def actor_count(ray, cluster: Cluster, n_envs: int) -> int:
     """How many actors a rollout of ``n_envs`` environments uses (never more than environments)."""
     k = cluster.actors
     if k is None:
-        k = int(ray.cluster_resources().get("CPU", 1) // cluster.cpus_per_actor)
+        k = int(max(_usable_cpus(ray), 1) // cluster.cpus_per_actor)
     return max(1, min(k, n_envs))
 
 

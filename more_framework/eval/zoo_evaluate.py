@@ -13,7 +13,7 @@ import time
 from ..plugin_api.manager import default_registry
 from ..progress import console
 from ..zoo.provenance import code_fingerprint, environment_info
-from ..zoo.store import ZooError, ZooStore
+from ..zoo.store import ZooEntry, ZooError, ZooStore
 from .metrics import avg_max, rollout_summary
 from .rollout import rollout_policy
 
@@ -22,10 +22,26 @@ def evaluation_id(split: str, seeds: int, seed_start: int, sample_seed: int) -> 
     return f"{split}-n{seeds}-from{seed_start}-sample{sample_seed}"
 
 
+def check_new_evaluation(store: ZooStore, ref: str, *, split: str = "eval", seeds: int = 50,
+                         seed_start: int = 100_000, sample_seed: int = 0) -> ZooEntry:
+    """The entry ``ref``, verified, when it holds no evaluation with these settings yet (ZooError otherwise: an
+    evaluation is never replaced). ``evaluate_entry``'s defaults are these."""
+    entry = store.resolve(ref, verify=True)
+    eval_id = evaluation_id(split, seeds, seed_start, sample_seed)
+    if any(e["id"] == eval_id for e in store.evaluations(entry)):
+        raise ZooError(f"{entry.ref} already has the evaluation {eval_id!r}; evaluations are never replaced "
+                       "(change --split, --seeds, --seed-start or --sample-seed)")
+    return entry
+
+
 def evaluate_entry(store: ZooStore, ref: str, *, split: str = "eval", seeds: int = 50, seed_start: int = 100_000,
                    sample_seed: int = 0, targets: list[tuple[str, ...]] | None = None,
                    record_in_zoo: bool = True) -> dict:
-    entry = store.resolve(ref, verify=True)
+    if record_in_zoo:
+        entry = check_new_evaluation(store, ref, split=split, seeds=seeds, seed_start=seed_start,
+                                     sample_seed=sample_seed)
+    else:
+        entry = store.resolve(ref, verify=True)
     prov = entry.provenance
     task_name, backbone_name = prov.get("task"), prov.get("backbone")
     if not task_name or not backbone_name:
@@ -34,9 +50,6 @@ def evaluate_entry(store: ZooStore, ref: str, *, split: str = "eval", seeds: int
     task_opts = (spec.get("task") or {}).get("options") or {}
     backbone_opts = (spec.get("policy") or {}).get("options") or {}
     eval_id = evaluation_id(split, seeds, seed_start, sample_seed)
-    if record_in_zoo and any(e["id"] == eval_id for e in store.evaluations(entry)):
-        raise ZooError(f"{entry.ref} already has the evaluation {eval_id!r}; evaluations are never replaced "
-                       "(change --split, --seeds, --seed-start or --sample-seed)")
     reg = default_registry()
     task = reg.create("task", task_name, task_opts)
     backbone = reg.create("backbone", backbone_name, backbone_opts)

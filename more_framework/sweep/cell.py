@@ -43,9 +43,9 @@ def run_cell_here(cell: Cell) -> dict:
                                  publish=cell.publish).to_dict()
     elif cell.kind == "zoo_evaluate":
         from ..eval.zoo_evaluate import evaluate_entry
-        from .plan import zoo_store
+        from ..zoo.store import default_store
 
-        report = evaluate_entry(zoo_store(), cell.ref, split=cell.split or "eval")
+        report = evaluate_entry(default_store(), cell.ref, split=cell.split or "eval")
     elif cell.kind == "tune":
         from ..resolve import find_path
         from ..tune.run import parse_grid, run_tune

@@ -11,7 +11,7 @@ from typing import Any
 
 from ..records import RecordError, check_writable, is_more_program, load_record, record_path
 from ..spec.loader import SpecError, load_yaml_model
-from ..zoo.store import ZooError
+from ..zoo.store import ZooError, default_store
 from .schema import PLACEHOLDER, SweepCell, SweepFile
 
 
@@ -195,7 +195,7 @@ def _same_entry(c: Cell, rec: dict) -> bool:
     if c.kind != "zoo_evaluate":
         return False
     try:
-        return rec["report"].get("entry_digest") == zoo_store().resolve(c.ref).digest
+        return rec["report"].get("entry_digest") == default_store().resolve(c.ref).digest
     except (ZooError, KeyError, AttributeError):
         return False
 
@@ -257,29 +257,14 @@ def _check_spec(c: Cell) -> None:
         c.generates = find_path(data.dataset).resolve()
 
 
-def zoo_store():
-    """The zoo `more zoo evaluate` uses without --zoo: $MORE_ZOO, else ./zoo."""
-    import os
-
-    from ..resolve import find_path
-    from ..zoo.store import ZooStore
-
-    return ZooStore(find_path(os.environ.get("MORE_ZOO", "zoo")))
-
-
 def check_zoo_evaluation(c: Cell) -> None:
     """The cell's entry resolves and verifies, and has no evaluation of this id yet (one is never replaced)."""
-    import inspect
+    from ..eval.zoo_evaluate import check_new_evaluation
 
-    from ..eval.zoo_evaluate import evaluate_entry, evaluation_id
-    from ..zoo.store import ZooError
-
-    store = zoo_store()
-    entry = store.resolve(c.ref, verify=True)
-    d = {k: p.default for k, p in inspect.signature(evaluate_entry).parameters.items()}  # the cell's settings
-    eval_id = evaluation_id(c.split or d["split"], d["seeds"], d["seed_start"], d["sample_seed"])
-    if not c.done and any(e["id"] == eval_id for e in store.evaluations(entry)):
-        raise ZooError(f"{entry.ref} already has the evaluation {eval_id!r}; evaluations are never replaced")
+    if not c.done:
+        check_new_evaluation(default_store(), c.ref, split=c.split or "eval")
+    else:
+        default_store().resolve(c.ref, verify=True)
 
 
 def run_overrides(c: Cell) -> list[str]:

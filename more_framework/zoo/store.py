@@ -401,6 +401,62 @@ class ZooStore:
                 out.append({"id": f.stem, "path": str(f), "ok": False, "problem": f"unreadable ({e})"})
         return out
 
+    # -------------------------------------------------------------------------------------------- removing
+    def dependents(self, entry: ZooEntry) -> list[str]:
+        """The entries of this store whose provenance names ``entry`` as their parent."""
+        out = []
+        for other in self.list():
+            if other.path == entry.path:
+                continue
+            try:
+                parent = read_provenance(other.path).get("parent")
+            except ZooError:
+                continue
+            ref = parent.get("ref") if isinstance(parent, dict) else None
+            try:
+                if isinstance(ref, str) and self.resolve(ref, verify=False).path == entry.path:
+                    out.append(other.ref)
+            except ZooError:
+                continue
+        return out
+
+    def removal(self, ref: str) -> tuple[ZooEntry, list[Path]]:
+        """What :meth:`remove` would delete for ``ref``: the entry and its files, then its evaluations. The
+        reference must name a version (``ns/name@N``); ZooError when it does not, when there is no such entry, or
+        when another entry names it as its parent (removing it would leave that one's lineage unverifiable)."""
+        ns, name, ver = parse_ref(ref)
+        if ver is None:
+            raise ZooError(f"name the version to remove ({ns}/{name}@N; versions: {self._versions(ns, name)}): "
+                           "a reference without one means whichever is latest")
+        entry = self.resolve(ref, verify=False)  # a corrupted entry can be removed too
+        children = self.dependents(entry)
+        if children:
+            raise ZooError(f"{entry.ref} is the parent of {', '.join(children)}; remove those first")
+        evals = self.root / ns / name / EVALUATIONS / f"v{ver}"
+        files = sorted(p for p in entry.path.rglob("*") if not p.is_dir())
+        files += sorted(p for p in evals.rglob("*") if not p.is_dir()) if evals.is_dir() else []
+        return entry, files
+
+    def remove(self, ref: str) -> list[Path]:
+        """Delete one version of an entry and its evaluations (:meth:`removal` says what, and what is refused);
+        -> the files deleted. Both directories are first renamed into one hidden ``.removing-*`` directory of
+        the store, so an interruption leaves the entry whole or gone, never part of it (a leftover
+        ``.removing-*`` holds only what was being deleted). Empty name and namespace directories go too."""
+        entry, files = self.removal(ref)
+        ns, name, _ = parse_ref(entry.ref)
+        evals = self.root / ns / name / EVALUATIONS / f"v{entry.version}"
+        trash = Path(tempfile.mkdtemp(prefix=".removing-", dir=self.root))
+        os.rename(entry.path, trash / "entry")
+        if evals.is_dir():
+            os.rename(evals, trash / "evaluations")
+        shutil.rmtree(trash)
+        for d in (evals.parent, entry.path.parent, entry.path.parent.parent):
+            try:
+                d.rmdir()  # only when empty
+            except OSError:
+                pass
+        return files
+
     def fetch(self, ref: str, dest: str | Path) -> Path:
         """Export a verified entry to ``dest`` (a new or empty directory): the checkpoint, its provenance and
         manifest, so that the copy verifies on its own."""
@@ -415,6 +471,14 @@ class ZooStore:
         except OSError as e:
             raise ZooError(f"cannot export {entry.ref} to {dest}: {e.strerror or e}") from None
         return dest
+
+
+def default_store(root: str | Path | None = None) -> ZooStore:
+    """The store a command uses: ``root`` when given, else ``$MORE_ZOO``, else ``./zoo`` (a relative path found
+    from the working directory, else from the project root)."""
+    from ..resolve import find_path
+
+    return ZooStore(find_path(root or os.environ.get("MORE_ZOO", "zoo")))
 
 
 def _fetch_target(dest: Path) -> Path:

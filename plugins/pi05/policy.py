@@ -53,10 +53,14 @@ class Pi05Policy(Policy):
         return x[:, -1]
 
     def _batch_size(self, obs: dict) -> int:
-        if self.config.state_key not in obs:
+        """The batch size of an observation window: its state's, else any observation's (a model trained
+        without the state in its prompt, ``discrete_state_input=False``, does not need it)."""
+        if self.config.state_key in obs:
+            return int(obs[self.config.state_key].shape[0])
+        if self.config.discrete_state_input or not obs:
             raise KeyError(f"π0.5 writes the robot state into its prompt: observation {self.config.state_key!r} "
                            f"is missing (have {sorted(obs)})")
-        return int(obs[self.config.state_key].shape[0])
+        return int(next(iter(obs.values())).shape[0])
 
     def instructions(self, obs: dict) -> list[str]:
         """The decoded instruction of every sample (``default_prompt`` when the task has none)."""
@@ -69,7 +73,7 @@ class Pi05Policy(Policy):
     def state_bins(self, obs: dict):
         """The discretised normalised state written into each prompt (zero-padded to ``max_state_dim``), or
         ``None`` per sample when the model was trained without it (``discrete_state_input=False``)."""
-        b = self._batch_size(obs)  # a clear error when the state is missing
+        b = self._batch_size(obs)  # a clear error when the state is needed and missing
         if not self.config.discrete_state_input:
             return [None] * b
         state = self.state_normalizer.normalize(self._current(obs[self.config.state_key]).float().to(self.device))
