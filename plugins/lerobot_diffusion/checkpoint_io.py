@@ -54,18 +54,26 @@ def lerobot_key(key: str) -> str:
     raise KeyError(f"{key!r} is not a weight of a LeRobot Diffusion Policy")
 
 
-def legacy_stats(state: dict[str, torch.Tensor], features: list[str]) -> dict[str, dict[str, torch.Tensor]]:
-    """``{feature: {stat: tensor}}`` from the normalisation buffers of a LeRobot < 0.4 ``model.safetensors``."""
+def legacy_buffers(names, features: list[str]) -> dict[str, dict[str, str]]:
+    """``{feature: {stat: weight name}}``: the normalisation buffers among the weight names of a LeRobot < 0.4
+    ``model.safetensors`` (``normalize_inputs.buffer_observation_state.mean``, ...); where several prefixes hold a
+    feature, the first of :data:`LEGACY_PREFIXES` wins."""
     flat = {f.replace(".", "_"): f for f in features}
-    out: dict[str, dict[str, torch.Tensor]] = {}
+    out: dict[str, dict[str, str]] = {}
     for prefix in LEGACY_PREFIXES:
-        for key, value in state.items():
+        for key in names:
             if not key.startswith(prefix):
                 continue
             buffer, _, stat = key.partition(".buffer_")[2].rpartition(".")
             if buffer in flat:
-                out.setdefault(flat[buffer], {}).setdefault(stat, value)
+                out.setdefault(flat[buffer], {}).setdefault(stat, key)
     return out
+
+
+def legacy_stats(state: dict[str, torch.Tensor], features: list[str]) -> dict[str, dict[str, torch.Tensor]]:
+    """``{feature: {stat: tensor}}`` from the normalisation buffers of a LeRobot < 0.4 ``model.safetensors``."""
+    return {f: {stat: state[key] for stat, key in stats.items()}
+            for f, stats in legacy_buffers(state, features).items()}
 
 
 def processor_stats(directory: Path, option: str | None = None) -> dict[str, dict[str, torch.Tensor]] | None:

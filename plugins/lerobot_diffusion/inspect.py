@@ -53,15 +53,8 @@ def weight_problems(shapes: dict[str, tuple], expected: dict[str, tuple]) -> lis
 
 def _legacy_features(names, features: list[str]) -> dict[str, str]:
     """Feature -> the buffer prefix that holds its statistics in a LeRobot < 0.4 weights file (header names)."""
-    flat = {f.replace(".", "_"): f for f in features}
-    out: dict[str, str] = {}
-    for prefix in io.LEGACY_PREFIXES:
-        for key in names:
-            if key.startswith(prefix):
-                buffer = key.partition(".buffer_")[2].rpartition(".")[0]
-                if buffer in flat:
-                    out.setdefault(flat[buffer], prefix.rstrip("."))
-    return out
+    return {f: next(p.rstrip(".") for p in io.LEGACY_PREFIXES if next(iter(stats.values())).startswith(p))
+            for f, stats in io.legacy_buffers(names, features).items()}
 
 
 def inspect_lerobot_diffusion(directory: str | Path, *, observation_keys: dict | None = None,
