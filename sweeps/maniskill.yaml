@@ -57,3 +57,9 @@ cells:
     candidates: ["edit.gamma=0.002,0.005,0.01,0.02"]
     score: initial
     overrides: [runtime.threads=1]
+  - kind: tune
+    spec: specs/push_pillars.yaml
+    record: tune_push_pillars_gamma_initial
+    candidates: ["edit.gamma=0.002,0.005,0.01,0.02"]
+    score: initial
+    overrides: [runtime.threads=1]

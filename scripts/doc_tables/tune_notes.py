@@ -8,7 +8,8 @@ from record_tables import command_words, report
 #: the `more tune` records (docs/method.md, "Choosing the edit's settings"): their choice, and which results rows
 #: run it
 TUNE_RECORDS = ["tune_push_t", "tune_push_t_lr_ema", "tune_push_t_interp", "tune_push_t_interp_initial",
-                "tune_push_wall_interp_initial", "tune_push_wall_gamma_initial", "tune_knife_gamma_initial"]
+                "tune_push_wall_interp_initial", "tune_push_wall_gamma_initial", "tune_knife_gamma_initial",
+                "tune_push_pillars_gamma_initial"]
 
 
 def _spec_value(spec: dict, axis: str):
