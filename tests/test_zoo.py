@@ -119,9 +119,14 @@ def test_remove_deletes_one_named_version_and_its_evaluations_only(tmp_path):
     assert [x["id"] for x in z.evaluations(z.resolve("task/model@2"))] == ["eval-n2"]
     assert not (tmp_path / "task/model/evaluations/v1").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftover staging
-    assert z.publish("task/model", _write, {"kind": "base"}).ref == "task/model@3"  # versions never reused
-    z.remove("task/model@2"), z.remove("task/model@3")
-    assert not (tmp_path / "task").exists()  # the emptied name and namespace folders go too
+    assert z.publish("task/model", _write, {"kind": "base"}).ref == "task/model@3"
+    z.remove("task/model@3")  # the latest: its number is still never given to other weights
+    assert z.publish("task/model", _write, {"kind": "base"}).ref == "task/model@4"
+    with pytest.raises(ZooError, match=r"task/model@3 was removed \(more zoo remove; see .*removed/v3.json\)"):
+        z.resolve("task/model@3")
+    tomb = json.loads((tmp_path / "task/model/removed/v3.json").read_text())
+    assert tomb["ref"] == "task/model@3" and "task/model/v3/model.safetensors" in tomb["files"] and tomb["digest"]
+    assert [c.entry.ref for c in z.check()] == ["task/model@2", "task/model@4"] and all(c.ok for c in z.check())
 
 
 def test_remove_refuses_a_parent_and_removes_a_corrupted_entry(tmp_path):
@@ -137,7 +142,7 @@ def test_remove_refuses_a_parent_and_removes_a_corrupted_entry(tmp_path):
     z.remove("task/edited@1")  # an entry that fails verification can still be removed
     z.remove("task/base@1")
     assert z.list() == []
-    with pytest.raises(ZooError, match="no zoo entry"):
+    with pytest.raises(ZooError, match="was removed"):
         z.remove("task/base@1")
 
 

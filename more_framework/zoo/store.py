@@ -7,6 +7,8 @@ Layout of a store root::
         model.safetensors    # weights (never pickle)
         provenance.json      # kind, backbone, parent entry, spec, data and code fingerprints, metrics, time
         MANIFEST.json        # sha256 of every other file; written last
+    <root>/<namespace>/<name>/evaluations/v<N>/<id>.json   # `more zoo evaluate` results, checksummed
+    <root>/<namespace>/<name>/removed/v<N>.json           # what `more zoo remove` deleted (numbers never reused)
 
 A reference is ``<namespace>/<name>`` (latest version) or ``<namespace>/<name>@<N>``; it can never resolve
 outside the store. Publishing writes into a hidden staging directory inside the store and renames it into place
@@ -39,6 +41,9 @@ PROVENANCE = "provenance.json"
 #: evaluations of ``<ns>/<name>/v<N>`` live in ``<ns>/<name>/evaluations/v<N>/<id>.json``, beside the entry
 EVALUATIONS = "evaluations"
 _EVAL_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
+#: a removed version ``<ns>/<name>/v<N>`` leaves ``<ns>/<name>/removed/v<N>.json`` (what it was, and when), so that
+#: its number is never given to other weights
+REMOVED = "removed"
 
 
 class ZooError(LookupError):
@@ -212,9 +217,17 @@ class ZooStore:
             return []
         return sorted(int(p.name[1:]) for p in d.iterdir() if p.is_dir() and re.fullmatch(r"v\d+", p.name))
 
+    def _removed(self, ns: str, name: str) -> list[int]:
+        d = self.root / ns / name / REMOVED
+        return sorted(int(p.stem[1:]) for p in d.glob("v*.json") if re.fullmatch(r"v\d+", p.stem)) \
+            if d.is_dir() else []
+
     def resolve(self, ref: str, verify: bool = True) -> ZooEntry:
         ns, name, ver = parse_ref(ref)
         versions = self._versions(ns, name)
+        if ver is not None and ver not in versions and ver in self._removed(ns, name):
+            raise ZooError(f"{ns}/{name}@{ver} was removed (more zoo remove; see "
+                           f"{self.root / ns / name / REMOVED / f'v{ver}.json'}); versions: {versions}")
         if not versions:
             known = ", ".join(e.ref.split("@")[0] for e in self.list()) or "none"
             raise ZooError(f"no zoo entry {ns}/{name} in {self.root}; entries: {known}")
@@ -347,7 +360,7 @@ class ZooStore:
             parent = self.root / ns / nm
             parent.mkdir(parents=True, exist_ok=True)
             while True:
-                version = (self._versions(ns, nm) or [0])[-1] + 1
+                version = max([0, *self._versions(ns, nm), *self._removed(ns, nm)]) + 1  # removed ones too
                 try:
                     os.rename(staging, parent / f"v{version}")  # atomic; fails if another run took it
                     break
@@ -441,20 +454,28 @@ class ZooStore:
         """Delete one version of an entry and its evaluations (:meth:`removal` says what, and what is refused);
         -> the files deleted. Both directories are first renamed into one hidden ``.removing-*`` directory of
         the store, so an interruption leaves the entry whole or gone, never part of it (a leftover
-        ``.removing-*`` holds only what was being deleted). Empty name and namespace directories go too."""
+        ``.removing-*`` holds only what was being deleted). A note of what was removed stays in
+        ``<ns>/<name>/removed/v<N>.json``: the number is never given to another entry, and a reference to it says
+        it was removed."""
         entry, files = self.removal(ref)
         ns, name, _ = parse_ref(entry.ref)
         evals = self.root / ns / name / EVALUATIONS / f"v{entry.version}"
+        manifest = entry.path / MANIFEST
+        tomb = {"ref": entry.ref, "digest": sha256_file(manifest) if manifest.is_file() else None,
+                "removed": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "files": [f.relative_to(self.root).as_posix() for f in files]}
+        (self.root / ns / name / REMOVED).mkdir(exist_ok=True)
+        write_text_atomic(self.root / ns / name / REMOVED / f"v{entry.version}.json", json.dumps(tomb, indent=1) + "\n",
+                          replace=True)  # first: a retried removal rewrites it
         trash = Path(tempfile.mkdtemp(prefix=".removing-", dir=self.root))
         os.rename(entry.path, trash / "entry")
         if evals.is_dir():
             os.rename(evals, trash / "evaluations")
         shutil.rmtree(trash)
-        for d in (evals.parent, entry.path.parent, entry.path.parent.parent):
-            try:
-                d.rmdir()  # only when empty
-            except OSError:
-                pass
+        try:
+            evals.parent.rmdir()  # only when empty
+        except OSError:
+            pass
         return files
 
     def fetch(self, ref: str, dest: str | Path) -> Path:
