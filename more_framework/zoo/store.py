@@ -468,7 +468,11 @@ class ZooStore:
         write_text_atomic(self.root / ns / name / REMOVED / f"v{entry.version}.json", json.dumps(tomb, indent=1) + "\n",
                           replace=True)  # first: a retried removal rewrites it
         trash = Path(tempfile.mkdtemp(prefix=".removing-", dir=self.root))
-        os.rename(entry.path, trash / "entry")
+        try:
+            os.rename(entry.path, trash / "entry")
+        except BaseException:
+            trash.rmdir()  # nothing was moved: the entry is whole
+            raise
         if evals.is_dir():
             os.rename(evals, trash / "evaluations")
         shutil.rmtree(trash)
