@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pi05_memory
 from doc_blocks import replace_in_text
-from doc_tables import evaluation, gait, inline, method, readme_zoo, reliability, results_rows
+from doc_tables import evaluation, gait, inline, method, patience, readme_zoo, reliability, results_rows
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -38,7 +38,8 @@ def documents() -> dict[Path, list[tuple[str, str, str]]]:
                                           ("anchor_rollouts", "", method.anchor_rollouts_block()),
                                           ("wide200", "", method.wide200_block()),
                                           ("interp_loss", "", method.interpolation_loss_block()),
-                                          ("criterion", "", method.criterion_block())],
+                                          ("criterion", "", method.criterion_block()),
+                                          ("patience", "", patience.patience_block())],
             ROOT / "docs" / "pi05.md": [("pi05_memory", "", pi05_memory.memory_block())],
             ROOT / "docs" / "evaluation.md": [("offline", "", evaluation.offline_block())],
             ROOT / "docs" / "tasks" / "quadruped.md": [("gait", "## The shipped gait\n\n", gait.gait_block())]}

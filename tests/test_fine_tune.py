@@ -107,3 +107,21 @@ def test_more_edit_patience_stops_early_and_keeps_the_best(tmp_path):
     assert early.steps_run < 60 and early.steps_run == early.history[-1]["step"]
     assert checks[-1] >= min(checks[:-1])  # it stopped on a check that brought no new best
     assert early.best_val_loss == min(checks) and early.best_step <= early.steps_run
+
+
+@pytest.mark.parametrize("patience", [None, 1, 2, 3])
+def test_the_docs_replay_of_patience_is_the_loop_s_rule(patience):
+    """docs/method.md's early-stopping table replays the committed edits' held-out checks
+    (scripts/doc_tables/patience.replay); on any sequence it keeps the step and stops where fine_tune does."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    from doc_tables.patience import replay
+
+    values = [0.0, 5.0, 3.0, 3.0, 4.0, 2.0, 2.5, 6.0, 1.0, 1.0, 7.0]  # step 0 first: never a candidate; ties
+    module, train_step, held_out, _ = _problem(values)
+    r = fine_tune(module, train_step, held_out, steps=10, val_every=1, lr=0.1, eval_at_start=True, patience=patience)
+    assert replay(r.history, patience) == (r.best_step, r.steps_run)
+    assert replay([{"step": 0, "val_loss": v} if i == 0 else {"step": i, "val_loss": v} for i, v in enumerate(values)],
+                  patience) == (r.best_step, r.steps_run)
