@@ -59,6 +59,7 @@ FAULTS = {
     'test_concurrent_run_on_a_locked_output_dir_fails_at_once': {'concurrent writers': 1},
     'test_late_failure_writes_the_report_of_the_work_done': {'simulated crashes': 2},
     'test_fetch_into_a_file_or_a_symlink_is_one_line': {'existing outputs written over': 2},
+    'test_an_interrupted_removal_leaves_the_entry_whole_or_gone': {'simulated crashes': 2},
 }
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -345,3 +346,38 @@ def test_fetch_into_a_file_or_a_symlink_is_one_line(tmp_path):
         assert rc == 2 and expected in out, out[-2000:]
     assert (tmp_path / "file").read_text() == "keep me" and not any((tmp_path / "target").iterdir())
     shutil.rmtree(tmp_path / "target")
+
+
+def _write_entry(d):
+    (d / "config.json").write_text(json.dumps({"type": "x"}))
+    (d / "model.safetensors").write_bytes(b"weights")
+
+
+def test_an_interrupted_removal_leaves_the_entry_whole_or_gone(tmp_path, monkeypatch):
+    """Killed while deleting (here: the delete of the renamed-aside folder raises), the entry is gone from the store
+    as a whole (nothing half-deleted is listed or loadable), its files sit complete in one hidden .removing-*
+    folder, and its number stays taken. Killed before the rename, it is whole and loads."""
+    from more_framework.zoo import store as store_mod
+
+    z = ZooStore(tmp_path)
+    z.publish("task/model", _write_entry, {"kind": "base"})
+    z.publish("task/model", _write_entry, {"kind": "base"})
+    real_rename = store_mod.os.rename
+
+    def no_rename(*a):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(store_mod.os, "rename", no_rename)
+    with pytest.raises(KeyboardInterrupt):
+        z.remove("task/model@2")
+    monkeypatch.setattr(store_mod.os, "rename", real_rename)
+    assert z.resolve("task/model@2").ref == "task/model@2"  # whole: it verifies and loads
+    monkeypatch.setattr(store_mod.shutil, "rmtree", no_rename)
+    with pytest.raises(KeyboardInterrupt):
+        z.remove("task/model@2")
+    assert [e.ref for e in z.list()] == ["task/model@1"] and all(c.ok for c in z.check())
+    (aside,) = [p for p in tmp_path.iterdir() if p.name.startswith(".removing-")]
+    assert sorted(p.name for p in (aside / "entry").iterdir()) == ["MANIFEST.json", "config.json", "model.safetensors",
+                                                                  "provenance.json"]
+    monkeypatch.undo()
+    assert z.publish("task/model", _write_entry, {"kind": "base"}).ref == "task/model@3"

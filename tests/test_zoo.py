@@ -183,32 +183,3 @@ def test_inspect_names_the_layout_only_of_a_checkpoint_that_names_its_backbone(t
     f = inspect_checkpoint(foreign, device="cpu", backbone="diffusion_policy")
     assert f.layout == "unrecognised" and f.parameters == s.parameters
 
-
-def test_an_interrupted_removal_leaves_the_entry_whole_or_gone(tmp_path, monkeypatch):
-    """Killed while deleting (here: the delete of the renamed-aside folder raises), the entry is gone from the store
-    as a whole (nothing half-deleted is listed or loadable), its files sit complete in one hidden .removing-*
-    folder, and its number stays taken. Killed before the rename, it is whole and loads."""
-    from more_framework.zoo import store as store_mod
-
-    z = ZooStore(tmp_path)
-    z.publish("task/model", _write, {"kind": "base"})
-    z.publish("task/model", _write, {"kind": "base"})
-    real_rename = store_mod.os.rename
-
-    def no_rename(*a):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(store_mod.os, "rename", no_rename)
-    with pytest.raises(KeyboardInterrupt):
-        z.remove("task/model@2")
-    monkeypatch.setattr(store_mod.os, "rename", real_rename)
-    assert z.resolve("task/model@2").ref == "task/model@2"  # whole: it verifies and loads
-    monkeypatch.setattr(store_mod.shutil, "rmtree", no_rename)
-    with pytest.raises(KeyboardInterrupt):
-        z.remove("task/model@2")
-    assert [e.ref for e in z.list()] == ["task/model@1"] and all(c.ok for c in z.check())
-    (aside,) = [p for p in tmp_path.iterdir() if p.name.startswith(".removing-")]
-    assert sorted(p.name for p in (aside / "entry").iterdir()) == ["MANIFEST.json", "config.json", "model.safetensors",
-                                                                  "provenance.json"]
-    monkeypatch.undo()
-    assert z.publish("task/model", _write, {"kind": "base"}).ref == "task/model@3"
