@@ -50,12 +50,14 @@ def _without_later_fields(dumped: dict, recorded: dict) -> dict:
 @pytest.mark.parametrize("spec_path", sorted((ROOT / "specs" / "train").glob("*.yaml")), ids=lambda p: p.stem)
 def test_shipped_train_specs_resolve_to_the_recipes_their_zoo_entries_record(spec_path):
     """The validated recipe changes nothing the shipped checkpoints were trained with: each training spec's
-    resolved recipe (and the spec as provenance records it) equals what its zoo entry's provenance holds."""
+    resolved recipe (and the spec as provenance records it) equals what its latest zoo entry's provenance holds."""
     from more_framework.plugin_api.manager import default_registry
     from more_framework.training.run import training_recipe
 
     spec = load_yaml_model(spec_path, TrainSpec)
-    prov = json.loads((ROOT / "zoo" / spec.publish.name / "v1" / "provenance.json").read_text())
+    from more_framework.zoo.store import ZooStore
+
+    prov = ZooStore(ROOT / "zoo").resolve(spec.publish.name).provenance  # the latest version the spec published
     resolved = training_recipe(spec, default_registry().create("backbone", spec.backbone.name), str(spec_path))
     assert resolved.recipe.to_dict() == prov["training"]["recipe"]
     assert list(resolved.recipe.to_dict()) == list(prov["training"]["recipe"])
