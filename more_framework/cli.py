@@ -584,7 +584,7 @@ def zoo_remove(ref: str = typer.Argument(..., help="the version to delete, ns/na
     try:
         entry, files = store.removal(ref)
         if yes:
-            files = store.remove(ref)
+            store.remove(ref)
     except _errors() as err:
         _fail(err)
     for f in files:

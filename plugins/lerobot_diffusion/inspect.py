@@ -53,7 +53,7 @@ def weight_problems(shapes: dict[str, tuple], expected: dict[str, tuple]) -> lis
 
 def _legacy_features(names, features: list[str]) -> dict[str, str]:
     """Feature -> the buffer prefix that holds its statistics in a LeRobot < 0.4 weights file (header names)."""
-    return {f: next(p.rstrip(".") for p in io.LEGACY_PREFIXES if next(iter(stats.values())).startswith(p))
+    return {f: next(iter(stats.values())).partition(".buffer_")[0]  # "normalize_inputs.buffer_x.mean"
             for f, stats in io.legacy_buffers(names, features).items()}
 
 
